@@ -1,0 +1,159 @@
+"""Load a run directory into numpy arrays, and export it as CSV.
+
+The loader reads what the processes (or the ideal simulator) wrote, in the
+formats of :mod:`swarm.records`, and gives each agent's own time series: in an
+emulated run every agent ticks on its own clock, so the series are not
+resampled here (:meth:`RunData.resample` does that when an analysis needs a
+common grid).
+"""
+
+from __future__ import annotations
+
+import csv
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.logfile import iter_jsonl
+from swarm.rundir import open_existing
+
+
+@dataclass
+class AgentTrack:
+    """One agent's ticks as arrays (T = number of ticks)."""
+
+    id: int
+    t: np.ndarray  # (T,)
+    p: np.ndarray  # (T, 3)
+    u: np.ndarray  # (T, 3)
+    u1: np.ndarray
+    u2: np.ndarray
+    u3: np.ndarray
+    phi: np.ndarray  # (T, 3)
+    plane: np.ndarray  # (T,)
+    radial: np.ndarray  # (T,)
+    late: np.ndarray  # (T,)
+    nbrs: list[list[int]]
+    pseudo: list[list[float]]
+    violation: list[list[int]]
+    saturated: list[list[int]]
+    records: list[dict[str, Any]] = field(repr=False, default_factory=list)
+
+
+@dataclass
+class TargetTrack:
+    t: np.ndarray
+    p: np.ndarray
+    v: np.ndarray
+
+
+@dataclass
+class RunData:
+    path: Path
+    manifest: dict[str, Any]
+    scenario: dict[str, Any]
+    agents: dict[int, AgentTrack]
+    target: TargetTrack
+    messages: list[dict[str, Any]]
+    events: list[dict[str, Any]]
+
+    @property
+    def ids(self) -> list[int]:
+        return sorted(self.agents)
+
+    def target_at(self, t: np.ndarray) -> np.ndarray:
+        """Target position at times ``t``, linearly interpolated from its records."""
+        return np.stack([np.interp(t, self.target.t, self.target.p[:, k]) for k in range(3)], axis=-1)
+
+    def resample(self, t: np.ndarray) -> np.ndarray:
+        """Agent positions on a common grid ``t``: (len(t), n, 3), by linear interpolation."""
+        return np.stack(
+            [np.stack([np.interp(t, a.t, a.p[:, k]) for k in range(3)], axis=-1) for a in (self.agents[i] for i in self.ids)],
+            axis=1,
+        )
+
+
+def load_run(path: str | Path) -> RunData:
+    """Read a run directory (ideal or emulated)."""
+    run = open_existing(Path(path))
+    scenario = tomllib.loads((run.path / "scenario.toml").read_text(encoding="utf-8"))
+    agents = {}
+    for log in sorted(run.logs.glob("agent-*.jsonl")):
+        ident = int(log.stem.split("-", 1)[1])
+        agents[ident] = _agent_track(ident, [r for r in iter_jsonl(log) if r.get("kind") == "tick"])
+    target_records = [r for r in _maybe(run.role_log("target")) if r.get("kind") == "state"]
+    target = TargetTrack(
+        t=np.array([r["t"] for r in target_records], dtype=float),
+        p=np.array([r["p"] for r in target_records], dtype=float).reshape(-1, 3),
+        v=np.array([r["v"] for r in target_records], dtype=float).reshape(-1, 3),
+    )
+    messages = [r for r in _maybe(run.role_log("world")) if r.get("kind") == "msg"]
+    events = [r for role in ("launcher", "world") for r in _maybe(run.role_log(role)) if r.get("kind") == "event"]
+    return RunData(run.path, run.manifest, scenario, agents, target, messages, events)
+
+
+def _maybe(path: Path) -> list[dict[str, Any]]:
+    return list(iter_jsonl(path)) if path.exists() else []
+
+
+def _agent_track(ident: int, recs: list[dict[str, Any]]) -> AgentTrack:
+    def vec(key: str) -> np.ndarray:
+        return np.array([r[key] for r in recs], dtype=float).reshape(-1, 3)
+
+    return AgentTrack(
+        id=ident,
+        t=np.array([r["t"] for r in recs], dtype=float),
+        p=vec("p"),
+        u=vec("u"),
+        u1=vec("u1"),
+        u2=vec("u2"),
+        u3=vec("u3"),
+        phi=vec("phi"),
+        plane=np.array([r["plane"] for r in recs], dtype=float),
+        radial=np.array([r["radial"] for r in recs], dtype=float),
+        late=np.array([r.get("late", 0.0) for r in recs], dtype=float),
+        nbrs=[r["nbrs"] for r in recs],
+        pseudo=[r["pseudo"] for r in recs],
+        violation=[r["violation"] for r in recs],
+        saturated=[r["saturated"] for r in recs],
+        records=recs,
+    )
+
+
+def export_csv(data: RunData, out_dir: Path) -> list[Path]:
+    """Write ``trajectories.csv`` (t,id,x,y,z; id 1..n or ``target``) and, for
+    emulated runs, ``messages.csv``.  Returns the files written."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    traj = out_dir / "trajectories.csv"
+    with traj.open("w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "id", "x", "y", "z"])
+        for i in data.ids:
+            a = data.agents[i]
+            for t, p in zip(a.t, a.p):
+                w.writerow([repr(float(t)), i, *(repr(float(v)) for v in p)])
+        for t, p in zip(data.target.t, data.target.p):
+            w.writerow([repr(float(t)), "target", *(repr(float(v)) for v in p)])
+    written.append(traj)
+    if data.messages:
+        columns = ["src", "dst", "seq", "t_sent", "outcome", "reason", "t_delivered", "latency", "distance"]
+        msgs = out_dir / "messages.csv"
+        with msgs.open("w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
+            w.writeheader()
+            w.writerows(data.messages)
+        written.append(msgs)
+    if data.events:
+        columns = ["t", "source", "event", "target", "params"]
+        ev = out_dir / "events.csv"
+        with ev.open("w", newline="", encoding="utf-8") as f:
+            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
+            w.writeheader()
+            for e in data.events:
+                w.writerow({**e, "params": e.get("params", "")})
+        written.append(ev)
+    return written

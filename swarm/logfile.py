@@ -1,0 +1,90 @@
+"""Append-only JSON Lines logs: one record per line, flushed often.
+
+Every process writes its own log into the run directory while it runs.  The
+writer flushes at least every ``flush_interval`` seconds of wall time, so a
+process that is killed loses at most that much; the reader skips a torn last
+line (the one being written at the kill) and says so.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+log = logging.getLogger(__name__)
+
+
+class LogFormatError(ValueError):
+    """A log line that is not a JSON object, with file and line number."""
+
+
+class JsonlWriter:
+    """Write records to ``path`` as JSON lines; flush every ``flush_interval`` s."""
+
+    def __init__(
+        self, path: Path, *, flush_interval: float = 0.1, clock: Callable[[], float] = time.monotonic
+    ) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = path
+        self._file: IO[str] = path.open("a", encoding="utf-8")
+        self._clock = clock
+        self._interval = flush_interval
+        self._last_flush = clock()
+        self.count = 0
+
+    def write(self, record: dict[str, Any]) -> None:
+        # allow_nan=False: a NaN in a log is a bug upstream and must not be written silently.
+        self._file.write(json.dumps(record, separators=(",", ":"), allow_nan=False) + "\n")
+        self.count += 1
+        now = self._clock()
+        if now - self._last_flush >= self._interval:
+            self.flush()
+            self._last_flush = now
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.flush()
+            self._file.close()
+
+    def __enter__(self) -> JsonlWriter:
+        return self
+
+    def __exit__(self, *exc: tuple[type[BaseException] | None, BaseException | None, TracebackType | None]) -> None:
+        self.close()
+
+
+def iter_jsonl(path: Path) -> Iterator[dict[str, Any]]:
+    """Records of a JSON Lines log.  A torn final line is skipped with a warning;
+    a bad line elsewhere raises :class:`LogFormatError` naming file and line."""
+    with path.open("r", encoding="utf-8", errors="replace") as f:
+        lines = f.readlines()
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as exc:
+            if number == len(lines) and not line.endswith("\n"):
+                log.warning("%s:%d: skipping a torn last line (the process stopped while writing it)", path, number)
+                return
+            raise LogFormatError(f"{path}:{number}: not a JSON record ({exc.msg})") from None
+        if not isinstance(record, dict):
+            raise LogFormatError(f"{path}:{number}: expected a JSON object, got {type(record).__name__}")
+        yield record
+
+
+def finite(values: Any) -> list[float]:
+    """A vector as a list of floats for a log record (raises on NaN or inf)."""
+    out = [float(v) for v in values]
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"non-finite value in log record: {out}")
+    return out

@@ -1,0 +1,502 @@
+"""The wire format shared by every swarm process.
+
+Every message is one msgpack map. The header, common to all kinds, is
+
+========  =====================================================================
+key       value
+========  =====================================================================
+``v``     schema version, ``int``, currently :data:`VERSION` (1)
+``kind``  ``"phi"``, ``"pose"``, ``"target"``, ``"start"`` or ``"stop"``
+``src``   sender: an agent id (``int >= 1``) or one of :data:`NAMED_SENDERS`
+``seq``   ``int >= 0``, counted per sender and kind
+``t``     simulated send time in seconds, finite ``float``
+========  =====================================================================
+
+and each kind adds its own fields:
+
+==========  ======================  =========================================
+kind        extra keys              meaning
+==========  ======================  =========================================
+``phi``     ``phi``: 3 floats       agent -> world -> agents: the sender's unit
+                                    bearing projected in the target plane
+``pose``    ``p``: 3 floats         agent -> world: the sender's true position
+``target``  ``p``, ``vel``: 3 fl.   target -> world -> agents: target state
+``start``   ``epoch``, ``scale``    launcher -> all: unix wall time of sim
+                                    t = 0, sim seconds per wall second (> 0)
+``stop``    (none)                  launcher -> all
+==========  ======================  =========================================
+
+The target's velocity travels under the key ``"vel"``, not ``"v"``, because
+``"v"`` is the schema version of every message; in Python it is
+:attr:`TargetMsg.v`.
+
+:func:`decode` is the only way bytes from the network become a message, and it
+is strict: anything it does not fully understand raises
+:class:`MalformedMessage` (and nothing else), so a receiver can drop a bad
+message with one ``except`` clause. Unknown keys are rejected too: any change
+of the map's shape is a new schema version.
+
+Ints are accepted where floats are expected (msgpack senders in other
+languages may shrink ``1.0`` to ``1``); bools are not, although Python treats
+them as ints. Decoded floats are always Python ``float`` and vectors are
+``tuple[float, float, float]``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar, Final, Literal, TypeAlias, overload
+
+import msgpack
+import numpy as np
+
+__all__ = [
+    "MAX_BYTES",
+    "NAMED_SENDERS",
+    "VERSION",
+    "MalformedMessage",
+    "Message",
+    "PhiMsg",
+    "PoseMsg",
+    "Sender",
+    "StartMsg",
+    "StopMsg",
+    "TargetMsg",
+    "Vec3",
+    "decode",
+    "encode",
+]
+
+VERSION: Final = 1
+"""Schema version written into, and required of, every message."""
+
+MAX_BYTES: Final = 1024
+"""Largest payload :func:`decode` will look at.
+
+The biggest valid message (a ``target`` with large ints and long floats) is
+under 120 bytes; the limit keeps a hostile or corrupt payload from costing
+the world's hot path more than a bounded amount of work.
+"""
+
+NAMED_SENDERS: Final = frozenset({"target", "launcher", "world"})
+"""Senders that are not agents."""
+
+Vec3: TypeAlias = tuple[float, float, float]
+Sender: TypeAlias = int | str
+
+
+class MalformedMessage(ValueError):
+    """A payload that is not a valid message of this schema.
+
+    Parameters
+    ----------
+    reason
+        What is wrong, naming the field, e.g.
+        ``"field 'phi': expected 3 finite floats, got nan"``.
+    """
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason)
+        self.reason = reason
+
+
+# --------------------------------------------------------------------------
+# Field checks. They run on the hot path, so the common case (exact Python
+# float / int / list as produced by msgpack) is tested first with `type(x) is`,
+# which also rejects bool; numpy scalars and arrays are accepted on a slower
+# path so that code building messages from numpy state need not convert.
+
+
+def _show(x: object) -> str:
+    """A short repr for error messages (payloads can be up to 1 KiB)."""
+    r = repr(x)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def _real(field: str, x: object) -> float:
+    """Return ``x`` as a finite float, or raise naming ``field``."""
+    tx = type(x)
+    if tx is float or tx is int:
+        f = float(x)  # type: ignore[arg-type]
+    elif isinstance(x, (float, int, np.floating, np.integer)) and not isinstance(x, bool):
+        f = float(x)
+    else:
+        raise MalformedMessage(f"field {field!r}: expected a finite float, got {_show(x)}")
+    if not math.isfinite(f):
+        raise MalformedMessage(f"field {field!r}: expected a finite float, got {_show(x)}")
+    return f
+
+
+def _vec3(field: str, x: object) -> Vec3:
+    """Return ``x`` as a tuple of 3 finite floats, or raise naming ``field``."""
+    tx = type(x)
+    if tx is not list and tx is not tuple:
+        if isinstance(x, np.ndarray) and x.shape == (3,):
+            x = x.tolist()
+        else:
+            raise MalformedMessage(f"field {field!r}: expected 3 finite floats, got {_show(x)}")
+    if len(x) != 3:  # type: ignore[arg-type]
+        raise MalformedMessage(
+            f"field {field!r}: expected 3 finite floats, got {len(x)} items"  # type: ignore[arg-type]
+        )
+    a, b, c = x  # type: ignore[misc]
+    ta, tb, tc = type(a), type(b), type(c)
+    if (ta is float or ta is int) and (tb is float or tb is int) and (tc is float or tc is int):
+        fa, fb, fc = float(a), float(b), float(c)
+        if math.isfinite(fa) and math.isfinite(fb) and math.isfinite(fc):
+            return (fa, fb, fc)
+    # Slow path: find the offending item for the error message, or accept
+    # numpy scalars.
+    out = []
+    for item in (a, b, c):
+        try:
+            out.append(_real(field, item))
+        except MalformedMessage:
+            raise MalformedMessage(
+                f"field {field!r}: expected 3 finite floats, got {_show(item)}"
+            ) from None
+    return (out[0], out[1], out[2])
+
+
+def _src(x: object) -> Sender:
+    """Return a valid sender id, or raise."""
+    tx = type(x)
+    if tx is int:
+        if x >= 1:  # type: ignore[operator]
+            return x  # type: ignore[return-value]
+    elif tx is str:
+        if x in NAMED_SENDERS:
+            return x  # type: ignore[return-value]
+    elif isinstance(x, np.integer) and x >= 1:
+        return int(x)
+    raise MalformedMessage(
+        f"field 'src': expected an agent id >= 1 or one of {sorted(NAMED_SENDERS)}, got {_show(x)}"
+    )
+
+
+def _agent_src(kind: str, x: object) -> int:
+    src = _src(x)
+    if type(src) is not int:
+        raise MalformedMessage(f"field 'src': a {kind!r} message comes from an agent id, got {src!r}")
+    return src
+
+
+def _named_src(kind: str, x: object) -> str:
+    src = _src(x)
+    if type(src) is not str:
+        raise MalformedMessage(f"field 'src': a {kind!r} message comes from {sorted(NAMED_SENDERS)}, got {src!r}")
+    return src
+
+
+def _seq(x: object) -> int:
+    if type(x) is int or (isinstance(x, np.integer) and not isinstance(x, bool)):
+        if x >= 0:  # type: ignore[operator]
+            return int(x)  # type: ignore[arg-type]
+    raise MalformedMessage(f"field 'seq': expected an int >= 0, got {_show(x)}")
+
+
+def _set(obj: object, name: str, value: object) -> None:
+    # Frozen dataclasses normalise their fields in __post_init__ this way.
+    object.__setattr__(obj, name, value)
+
+
+# --------------------------------------------------------------------------
+# Message kinds. Constructing one validates and normalises it, so a message
+# that exists is one that encodes and decodes back to itself; decode() relies
+# on the same checks, so there is one source of truth for what is valid.
+
+
+@dataclass(frozen=True, slots=True)
+class PhiMsg:
+    """An agent's own phi^alpha, sent to the world and relayed unchanged.
+
+    Attributes
+    ----------
+    src : int
+        Sending agent's id, ``>= 1``.
+    seq : int
+        Sequence number, ``>= 0``, per sender.
+    t : float
+        Simulated send time, seconds.
+    phi : tuple of 3 float
+        The agent's unit bearing projected in the target plane.
+    """
+
+    kind: ClassVar[Literal["phi"]] = "phi"
+    src: int
+    seq: int
+    t: float
+    phi: Vec3
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _agent_src("phi", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "phi", _vec3("phi", self.phi))
+
+
+@dataclass(frozen=True, slots=True)
+class PoseMsg:
+    """An agent's true position, for the world's range check and the logs.
+
+    Attributes
+    ----------
+    src, seq, t
+        As in :class:`PhiMsg`.
+    p : tuple of 3 float
+        True position, metres.
+    """
+
+    kind: ClassVar[Literal["pose"]] = "pose"
+    src: int
+    seq: int
+    t: float
+    p: Vec3
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _agent_src("pose", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "p", _vec3("p", self.p))
+
+
+@dataclass(frozen=True, slots=True)
+class TargetMsg:
+    """The target's state, published by the target and relayed by the world.
+
+    Attributes
+    ----------
+    src : str
+        One of :data:`NAMED_SENDERS` (normally ``"target"``).
+    seq, t
+        As in :class:`PhiMsg`.
+    p : tuple of 3 float
+        Target position, metres.
+    v : tuple of 3 float
+        Target velocity, m/s (wire key ``"vel"``).
+    """
+
+    kind: ClassVar[Literal["target"]] = "target"
+    src: str
+    seq: int
+    t: float
+    p: Vec3
+    v: Vec3
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _named_src("target", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "p", _vec3("p", self.p))
+        _set(self, "v", _vec3("vel", self.v))
+
+
+@dataclass(frozen=True, slots=True)
+class StartMsg:
+    """The launcher's start signal: the shared epoch and time scale.
+
+    Attributes
+    ----------
+    src : str
+        One of :data:`NAMED_SENDERS` (normally ``"launcher"``).
+    seq, t
+        As in :class:`PhiMsg`.
+    epoch : float
+        Unix wall time of simulated t = 0, seconds.
+    scale : float
+        Simulated seconds per wall second, ``> 0``.
+    """
+
+    kind: ClassVar[Literal["start"]] = "start"
+    src: str
+    seq: int
+    t: float
+    epoch: float
+    scale: float
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _named_src("start", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "epoch", _real("epoch", self.epoch))
+        scale = _real("scale", self.scale)
+        if scale <= 0.0:
+            raise MalformedMessage(f"field 'scale': expected a float > 0, got {scale!r}")
+        _set(self, "scale", scale)
+
+
+@dataclass(frozen=True, slots=True)
+class StopMsg:
+    """The launcher's stop signal.
+
+    Attributes
+    ----------
+    src, seq, t
+        As in :class:`StartMsg`.
+    """
+
+    kind: ClassVar[Literal["stop"]] = "stop"
+    src: str
+    seq: int
+    t: float
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _named_src("stop", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+
+
+Message: TypeAlias = PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg
+
+# Wire keys of each kind, header included: decode() compares the map's key
+# set against these in one operation.
+_HEADER: Final = ("v", "kind", "src", "seq", "t")
+_KEYS: Final[dict[str, frozenset[str]]] = {
+    "phi": frozenset(_HEADER + ("phi",)),
+    "pose": frozenset(_HEADER + ("p",)),
+    "target": frozenset(_HEADER + ("p", "vel")),
+    "start": frozenset(_HEADER + ("epoch", "scale")),
+    "stop": frozenset(_HEADER),
+}
+
+
+def encode(msg: Message) -> bytes:
+    """Serialise a message to msgpack bytes.
+
+    Parameters
+    ----------
+    msg
+        Any message; it was validated when it was constructed.
+
+    Returns
+    -------
+    bytes
+        A msgpack map that :func:`decode` turns back into an equal message.
+
+    Raises
+    ------
+    TypeError
+        If ``msg`` is not one of the message classes.
+    """
+    # One branch per kind and a literal dict: measurably faster than a
+    # generic dataclasses.asdict().
+    tm = type(msg)
+    d: dict[str, Any]
+    if tm is PhiMsg:
+        d = {"v": VERSION, "kind": "phi", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "phi": msg.phi}  # type: ignore[union-attr]
+    elif tm is PoseMsg:
+        d = {"v": VERSION, "kind": "pose", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "p": msg.p}  # type: ignore[union-attr]
+    elif tm is TargetMsg:
+        d = {"v": VERSION, "kind": "target", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "p": msg.p, "vel": msg.v}  # type: ignore[union-attr]
+    elif tm is StartMsg:
+        d = {"v": VERSION, "kind": "start", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "epoch": msg.epoch, "scale": msg.scale}  # type: ignore[union-attr]
+    elif tm is StopMsg:
+        d = {"v": VERSION, "kind": "stop", "src": msg.src, "seq": msg.seq, "t": msg.t}
+    else:
+        raise TypeError(f"not a message: {_show(msg)}")
+    return msgpack.packb(d, use_bin_type=True)  # type: ignore[no-any-return]
+
+
+@overload
+def decode(data: bytes, *, expect_kind: Literal["phi"], expect_src: Sender | None = None) -> PhiMsg: ...
+@overload
+def decode(data: bytes, *, expect_kind: Literal["pose"], expect_src: Sender | None = None) -> PoseMsg: ...
+@overload
+def decode(data: bytes, *, expect_kind: Literal["target"], expect_src: Sender | None = None) -> TargetMsg: ...
+@overload
+def decode(data: bytes, *, expect_kind: Literal["start"], expect_src: Sender | None = None) -> StartMsg: ...
+@overload
+def decode(data: bytes, *, expect_kind: Literal["stop"], expect_src: Sender | None = None) -> StopMsg: ...
+@overload
+def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | None = None) -> Message: ...
+
+
+def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | None = None) -> Message:
+    """Parse and validate one message.
+
+    Parameters
+    ----------
+    data
+        The payload, as received (``bytes``, ``bytearray`` or ``memoryview``).
+    expect_kind
+        If given, the message must be of this kind (the key expression it
+        arrived on says which kind it should be).
+    expect_src
+        If given, the message's ``src`` must equal it: the sender id in the
+        key expression it arrived on. A mismatch means a misconfigured or
+        spoofing sender.
+
+    Returns
+    -------
+    Message
+        A :class:`PhiMsg`, :class:`PoseMsg`, :class:`TargetMsg`,
+        :class:`StartMsg` or :class:`StopMsg`.
+
+    Raises
+    ------
+    MalformedMessage
+        For any payload that is not a valid message, and only this: the
+        reason names the problem (size, not msgpack, trailing bytes, not a
+        map, version, kind, a field's type or value, an unexpected kind or
+        sender).
+    """
+    tdata = type(data)
+    if tdata is bytes or tdata is bytearray:
+        size = len(data)
+    elif tdata is memoryview:
+        size = data.nbytes  # type: ignore[attr-defined]
+    else:
+        raise MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")
+    if size > MAX_BYTES:
+        raise MalformedMessage(f"payload: {size} bytes is over the limit of {MAX_BYTES}")
+    try:
+        # unpackb raises ExtraData on trailing bytes; strict_map_key rejects
+        # non-str keys. Any failure of a third-party parser on hostile bytes
+        # is this message's fault, hence the broad except.
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # noqa: BLE001
+        detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        raise MalformedMessage(f"payload: not one msgpack object ({detail})") from None
+    if type(obj) is not dict:
+        raise MalformedMessage(f"payload: expected a msgpack map, got {type(obj).__name__}")
+
+    v = obj.get("v")
+    if type(v) is not int or v != VERSION:
+        raise MalformedMessage(f"field 'v': expected schema version {VERSION}, got {_show(v)}")
+    kind = obj.get("kind")
+    keys = _KEYS.get(kind) if type(kind) is str else None  # type: ignore[arg-type]
+    if keys is None:
+        raise MalformedMessage(f"field 'kind': unknown kind {_show(kind)}")
+    if expect_kind is not None and kind != expect_kind:
+        raise MalformedMessage(f"field 'kind': expected {expect_kind!r}, got {kind!r}")
+    if obj.keys() != keys:
+        missing = sorted(keys - obj.keys())
+        extra = sorted(obj.keys() - keys)
+        parts = []
+        if missing:
+            parts.append(f"missing {missing}")
+        if extra:
+            parts.append(f"unexpected {extra}")
+        raise MalformedMessage(f"{kind!r} message: {', '.join(parts)}")
+
+    # The constructors validate and normalise every field.
+    msg: Message
+    if kind == "phi":
+        msg = PhiMsg(obj["src"], obj["seq"], obj["t"], obj["phi"])
+    elif kind == "pose":
+        msg = PoseMsg(obj["src"], obj["seq"], obj["t"], obj["p"])
+    elif kind == "target":
+        msg = TargetMsg(obj["src"], obj["seq"], obj["t"], obj["p"], obj["vel"])
+    elif kind == "start":
+        msg = StartMsg(obj["src"], obj["seq"], obj["t"], obj["epoch"], obj["scale"])
+    else:
+        msg = StopMsg(obj["src"], obj["seq"], obj["t"])
+
+    if expect_src is not None and (msg.src != expect_src or type(msg.src) is not type(expect_src)):
+        raise MalformedMessage(f"field 'src': expected {expect_src!r} (from the key expression), got {msg.src!r}")
+    return msg

@@ -1,0 +1,118 @@
+"""The run directory: one folder per run with everything needed to analyse it.
+
+Layout (the same for ideal and emulated runs)::
+
+    runs/<run id>/
+        scenario.toml     the resolved scenario (every field, overrides applied)
+        manifest.json     run id, kind (sim / emulation), mode, times, versions,
+                          command, and for emulated runs every process with
+                          its pid, role, start/stop time and exit status
+        logs/agent-<i>.jsonl   each agent's ticks (see swarm.records)
+        logs/target.jsonl      the target's published states
+        logs/world.jsonl       emulated runs: every message copy the world handled
+        logs/launcher.jsonl    emulated runs: lifecycle events
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import secrets
+import sys
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from swarm.scenario import Scenario
+
+DEFAULT_BASE = Path("runs")
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("swarm", "numpy", "eclipse-zenoh", "msgpack"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def new_run_id(scenario_name: str, now: float | None = None) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(now))
+    safe = "".join(c if c.isalnum() or c in "-_" else "-" for c in scenario_name) or "run"
+    return f"{safe}-{stamp}-{secrets.token_hex(2)}"
+
+
+@dataclass
+class RunDir:
+    """A run directory; ``manifest`` is written back by :meth:`save_manifest`."""
+
+    path: Path
+    manifest: dict[str, Any]
+
+    @property
+    def run_id(self) -> str:
+        return str(self.manifest["run_id"])
+
+    @property
+    def logs(self) -> Path:
+        return self.path / "logs"
+
+    def agent_log(self, i: int) -> Path:
+        return self.logs / f"agent-{i}.jsonl"
+
+    def role_log(self, role: str) -> Path:
+        return self.logs / f"{role}.jsonl"
+
+    def save_manifest(self) -> None:
+        # Write then rename: a reader never sees a half-written manifest.
+        tmp = self.path / "manifest.json.tmp"
+        tmp.write_text(json.dumps(self.manifest, indent=2) + "\n", encoding="utf-8")
+        os.replace(tmp, self.path / "manifest.json")
+
+    def update(self, **fields: Any) -> None:
+        self.manifest.update(fields)
+        self.save_manifest()
+
+
+def create(scenario: Scenario, *, kind: str, mode: str, out: Path | None = None, base: Path = DEFAULT_BASE) -> RunDir:
+    """Make a new run directory (``out`` exactly, or a fresh one under ``base``)."""
+    run_id = new_run_id(scenario.name or "run") if out is None else out.name
+    path = out if out is not None else base / run_id
+    if path.exists() and any(path.iterdir()):
+        raise FileExistsError(f"run directory {path} already exists and is not empty")
+    (path / "logs").mkdir(parents=True, exist_ok=True)
+    (path / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
+    run = RunDir(
+        path,
+        {
+            "run_id": run_id,
+            "kind": kind,
+            "mode": mode,
+            "scenario": scenario.name,
+            "n_agents": scenario.n,
+            "created": time.time(),
+            "command": sys.argv,
+            "host": platform.node(),
+            "versions": versions(),
+            "status": "running",
+        },
+    )
+    run.save_manifest()
+    return run
+
+
+def open_existing(path: Path) -> RunDir:
+    """Open a run directory, with a clear error if it is not one."""
+    manifest_path = path / "manifest.json"
+    if not manifest_path.is_file():
+        raise FileNotFoundError(f"{path} is not a run directory (no manifest.json)")
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{manifest_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+    return RunDir(path, manifest)

@@ -1,0 +1,153 @@
+"""The ideal reference simulator: what the law does under perfect communication.
+
+All agents live in one process, synchronous, with no delay and no loss, and
+agent i's neighbours are exactly the agents within the true range d (eq. 20).
+
+Two modes:
+
+``continuous``
+    The closed loop ``p_dot_i = u_i(p) + u_d(t)`` integrated by classical RK4
+    with a fixed small step (``sim.step``).  The paper's setting.
+``sampled``
+    Each agent runs the same discrete law as an emulated agent: at every
+    control tick it evaluates ``u`` from the current state and holds it
+    (zero-order hold) for one period, ``p += (u + u_d(t_k)) dt``.  The emulator
+    with a perfect network should reproduce this mode.
+
+Both write the run directory format of :mod:`swarm.rundir`, so the same loader
+and analysis read them.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from swarm import law as L
+from swarm.motion import TargetMotion
+from swarm.records import target_record, tick_record
+from swarm.scenario import Scenario
+
+Progress = Callable[[float], None]
+
+
+class SimulationError(RuntimeError):
+    """The integration produced a non-finite state."""
+
+
+@dataclass
+class SimResult:
+    """What a simulation returns besides its files: the recorded samples."""
+
+    t: np.ndarray  # (T,)
+    p: np.ndarray  # (T, n, 3)
+    target_p: np.ndarray  # (T, 3)
+    wall_time: float  # seconds spent integrating
+    steps: int  # integration steps taken (RK4 steps or control ticks)
+
+
+def adjacency(p: np.ndarray, d: float) -> np.ndarray:
+    """a_ij = 1 iff ||p_i - p_j|| <= d, i != j (eq. 20)."""
+    diff = p[:, None, :] - p[None, :, :]
+    adj = np.einsum("ijk,ijk->ij", diff, diff) <= d * d
+    np.fill_diagonal(adj, False)
+    return adj
+
+
+def simulate(
+    scenario: Scenario,
+    mode: str | None = None,
+    *,
+    writers: Callable[[int | str], Callable[[dict], None]] | None = None,
+    progress: Progress | None = None,
+) -> SimResult:
+    """Run the ideal simulation of ``scenario``.
+
+    ``writers(i)`` returns the record sink of agent ``i`` (1-based) and
+    ``writers("target")`` that of the target; without it nothing is written.
+    ``progress(fraction)`` is called now and then.
+    """
+    mode = mode or scenario.raw["sim"]["mode"]
+    if mode not in ("continuous", "sampled"):
+        raise ValueError(f"sim mode must be continuous or sampled, got {mode!r}")
+    params = scenario.law
+    motion = TargetMotion(scenario.target_position0, scenario.target_velocity)
+    d = scenario.comm_range
+    duration = scenario.duration
+    n = scenario.n
+    sinks = [writers(i + 1) for i in range(n)] if writers else None
+    target_sink = writers("target") if writers else None
+
+    if mode == "sampled":
+        dt = scenario.control_dt
+        record_every = 1
+    else:
+        dt = float(scenario.raw["sim"]["step"])
+        record_every = max(1, round(1.0 / (scenario.raw["sim"]["record_rate"] * dt)))
+    steps = int(round(duration / dt))
+
+    def rhs(t: float, p: np.ndarray) -> np.ndarray:
+        return L.control_all(p, motion.position(t), motion.velocity(t), adjacency(p, d), params) + scenario.disturbance_at(t)
+
+    p = scenario.positions.astype(float).copy()
+    ts, ps, tps = [], [], []
+    start = time.perf_counter()
+    for k in range(steps + 1):
+        t = k * dt
+        if k % record_every == 0:
+            tp, tv = motion.position(t), motion.velocity(t)
+            ts.append(t)
+            ps.append(p.copy())
+            tps.append(tp)
+            if sinks is not None:
+                _record(sinks, target_sink, t, k, p, tp, tv, d, params, scenario.disturbance_at(t))
+        if k == steps:
+            break
+        if mode == "sampled":
+            tp, tv = motion.position(t), motion.velocity(t)
+            u = L.control_all(p, tp, tv, adjacency(p, d), params)
+            p = p + (u + scenario.disturbance_at(t)) * dt
+        else:
+            k1 = rhs(t, p)
+            k2 = rhs(t + dt / 2, p + dt / 2 * k1)
+            k3 = rhs(t + dt / 2, p + dt / 2 * k2)
+            k4 = rhs(t + dt, p + dt * k3)
+            p = p + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        if not np.all(np.isfinite(p)):
+            raise SimulationError(f"non-finite agent position at t = {t + dt:.4f} s ({mode} mode, step {dt})")
+        if progress is not None and k % 500 == 0:
+            progress(t / duration)
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(1.0)
+    return SimResult(np.asarray(ts), np.asarray(ps), np.asarray(tps), wall, steps)
+
+
+def _record(
+    sinks: list[Callable[[dict], None]],
+    target_sink: Callable[[dict], None] | None,
+    t: float,
+    k: int,
+    p: np.ndarray,
+    tp: np.ndarray,
+    tv: np.ndarray,
+    d: float,
+    params: L.LawParams,
+    disturbance: np.ndarray,
+) -> None:
+    """Write one sample: each agent's tick record with its true-range neighbours packed first."""
+    adj = adjacency(p, d)
+    n = len(p)
+    phi = L.bearing(p, tp, params)[0]
+    order = np.argsort(~adj, axis=1, kind="stable")  # neighbours first, in id order
+    nb_phi = phi[order]
+    mask = np.take_along_axis(adj, order, axis=1)
+    out = L.control_batch(p, tp, tv, nb_phi, mask, params, validate=False)
+    for i in range(n):
+        ids = [int(j) + 1 for j in order[i][: int(mask[i].sum())]]
+        sinks[i](tick_record(t, k, p[i], out, i, ids, disturbance=disturbance, target_p=tp))
+    if target_sink is not None:
+        target_sink(target_record(t, tp, tv, k))

@@ -1,0 +1,271 @@
+"""The relay core: the radio medium in virtual time.
+
+:class:`Relay` knows every agent's latest true pose. For each message it
+applies the hard range cutoff ``d`` and then the :class:`~world.link.LinkModel`
+to every other agent, and queues the surviving copies by delivery time. The
+world's real-time driver feeds it messages and calls :meth:`Relay.due` with
+the current simulated time; the relay itself never reads a clock, so its
+tests run without sleeping (the SimPy split between a virtual-time core and
+a thin real-time driver).
+
+Only agents that have reported a pose are known: they are the possible
+receivers, and a sender must have a pose for its range to be checked.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal, TypeAlias
+
+from swarm.messages import decode
+from world.link import LinkModel, Node
+
+__all__ = ["Delivery", "Kind", "Outcome", "Record", "Relay"]
+
+Kind: TypeAlias = Literal["phi", "target"]
+Outcome: TypeAlias = Literal["delivered", "dropped"]
+Point: TypeAlias = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Record:
+    """The relay's decision about one copy, for the log.
+
+    Attributes
+    ----------
+    kind : {"phi", "target"}
+        What was relayed.
+    src : int or str
+        Sender: an agent id, or ``"target"``.
+    dst : int
+        Intended receiver.
+    seq : int
+        The message's sequence number.
+    send_time : float
+        Simulated time the relay received it, seconds.
+    outcome : {"delivered", "dropped"}
+        ``"delivered"`` means scheduled for ``delivery_time`` (still in
+        flight until :meth:`Relay.due` returns it).
+    distance : float
+        Sender-receiver distance at send time, metres; ``nan`` when a pose
+        is unknown.
+    delivery_time : float or None
+        Scheduled delivery time when delivered.
+    reason : str or None
+        When dropped: ``"range"`` (beyond ``comm_range``), ``"no_pose"``
+        (the sender's pose is unknown), or the link's reason (``"loss"``,
+        ``"burst"``, ``"range_loss"``, ``"rate"``).
+    duplicate : bool
+        True for the second copy of a duplicated message.
+    """
+
+    kind: Kind
+    src: Node
+    dst: int
+    seq: int
+    send_time: float
+    outcome: Outcome
+    distance: float
+    delivery_time: float | None = None
+    reason: str | None = None
+    duplicate: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class Delivery:
+    """A copy to hand to ``dst`` at ``time``.
+
+    Attributes
+    ----------
+    time : float
+        Delivery time, simulated seconds.
+    kind, src, dst, seq, send_time
+        As in :class:`Record`.
+    payload : bytes
+        The message, unchanged.
+    """
+
+    time: float
+    kind: Kind
+    src: Node
+    dst: int
+    seq: int
+    send_time: float
+    payload: bytes
+
+
+class Relay:
+    """Range cutoff plus link model, with a delivery queue in virtual time.
+
+    Parameters
+    ----------
+    link_model : LinkModel
+        Decides each copy's delay or loss.
+    comm_range : float
+        The range ``d``, metres: agents at distance ``<= d`` hear each
+        other. ``math.inf`` relays to everyone.
+    """
+
+    def __init__(self, link_model: LinkModel, comm_range: float) -> None:
+        if not comm_range >= 0.0:  # also rejects nan
+            raise ValueError(f"comm_range must be >= 0, got {comm_range!r}")
+        self.link_model = link_model
+        self.comm_range = float(comm_range)
+        self._poses: dict[int, tuple[Point, float]] = {}
+        # (delivery time, insertion counter, delivery): the counter keeps
+        # equal times in insertion order, hence FIFO per link.
+        self._heap: list[tuple[float, int, Delivery]] = []
+        self._counter = 0
+
+    # -- state ---------------------------------------------------------------
+
+    def update_pose(self, agent_id: int, p: Sequence[float], t: float) -> None:
+        """Record an agent's true position ``p`` at time ``t``.
+
+        A pose older than the one already held is ignored (messages can
+        arrive out of order).
+        """
+        held = self._poses.get(agent_id)
+        if held is not None and t < held[1]:
+            return
+        x, y, z = p
+        self._poses[agent_id] = ((float(x), float(y), float(z)), float(t))
+
+    def remove_agent(self, agent_id: int) -> None:
+        """Forget an agent (it left): it no longer sends or receives."""
+        self._poses.pop(agent_id, None)
+
+    def pose(self, agent_id: int) -> Point | None:
+        """Latest known position of an agent, or None."""
+        held = self._poses.get(agent_id)
+        return held[0] if held is not None else None
+
+    @property
+    def agents(self) -> list[int]:
+        """Known agents (those with a pose), sorted."""
+        return sorted(self._poses)
+
+    # -- sending -------------------------------------------------------------
+
+    def _schedule(
+        self, kind: Kind, src: Node, dst: int, seq: int, send_time: float,
+        distance: float, payload: bytes, records: list[Record],
+    ) -> None:
+        fate = self.link_model.transmit(src, dst, distance, send_time)
+        if isinstance(fate, str):
+            records.append(Record(kind, src, dst, seq, send_time, "dropped", distance, reason=fate))
+            return
+        for n, time in enumerate(fate):
+            delivery = Delivery(time, kind, src, dst, seq, send_time, payload)
+            heapq.heappush(self._heap, (time, self._counter, delivery))
+            self._counter += 1
+            records.append(
+                Record(kind, src, dst, seq, send_time, "delivered", distance,
+                       delivery_time=time, duplicate=n > 0)
+            )
+
+    def send_phi(self, src: int, payload: bytes, send_time: float, *, seq: int | None = None) -> list[Record]:
+        """Relay an agent's phi message to every other known agent.
+
+        Parameters
+        ----------
+        src : int
+            Sending agent.
+        payload : bytes
+            The encoded message, relayed unchanged.
+        send_time : float
+            Simulated time of sending, seconds.
+        seq : int, optional
+            The message's sequence number, if the caller has decoded it
+            already; otherwise the payload is decoded to find it.
+
+        Returns
+        -------
+        list of Record
+            One per other known agent (two for a duplicated copy), in
+            receiver order: scheduled, or dropped with a reason.
+
+        Raises
+        ------
+        swarm.messages.MalformedMessage
+            If ``seq`` is not given and the payload is not a phi message
+            from ``src``.
+        """
+        if seq is None:
+            seq = decode(payload, expect_kind="phi", expect_src=src).seq
+        records: list[Record] = []
+        held = self._poses.get(src)
+        peers = sorted(j for j in self._poses if j != src)
+        if held is None:
+            # The medium cannot place the sender, so nobody hears it.
+            for j in peers:
+                records.append(Record("phi", src, j, seq, send_time, "dropped", math.nan, reason="no_pose"))
+            return records
+        p_src = held[0]
+        for j in peers:
+            distance = math.dist(p_src, self._poses[j][0])
+            if distance <= self.comm_range:
+                self._schedule("phi", src, j, seq, send_time, distance, payload, records)
+            else:
+                records.append(Record("phi", src, j, seq, send_time, "dropped", distance, reason="range"))
+        return records
+
+    def send_target(
+        self, payload: bytes, send_time: float, *, seq: int | None = None,
+        p: Sequence[float] | None = None,
+    ) -> list[Record]:
+        """Forward the target's state to every known agent over the target link.
+
+        No range cutoff applies; the distance recorded (and given to the
+        link's ``range_loss``) is from the target's position to the agent.
+
+        Parameters
+        ----------
+        payload : bytes
+            The encoded target message, relayed unchanged.
+        send_time : float
+            Simulated time of sending, seconds.
+        seq, p : optional
+            Sequence number and target position, if the caller has decoded
+            the message already; otherwise the payload is decoded.
+
+        Returns
+        -------
+        list of Record
+            One per known agent (two for a duplicated copy).
+
+        Raises
+        ------
+        swarm.messages.MalformedMessage
+            If the payload must be decoded and is not a target message.
+        """
+        if seq is None or p is None:
+            msg = decode(payload, expect_kind="target")
+            seq, p = msg.seq, msg.p
+        p_t = (float(p[0]), float(p[1]), float(p[2]))
+        records: list[Record] = []
+        for j in sorted(self._poses):
+            distance = math.dist(p_t, self._poses[j][0])
+            self._schedule("target", "target", j, seq, send_time, distance, payload, records)
+        return records
+
+    # -- receiving -----------------------------------------------------------
+
+    def due(self, now: float) -> list[Delivery]:
+        """Pop every delivery with ``time <= now``, in time order."""
+        heap = self._heap
+        out: list[Delivery] = []
+        while heap and heap[0][0] <= now:
+            out.append(heapq.heappop(heap)[2])
+        return out
+
+    def next_time(self) -> float | None:
+        """Time of the next delivery, or None: how long a driver may sleep."""
+        return self._heap[0][0] if self._heap else None
+
+    def in_flight(self) -> list[Delivery]:
+        """Deliveries still queued, in time order (for end-of-run accounting)."""
+        return [entry[2] for entry in sorted(self._heap)]
