@@ -1,0 +1,212 @@
+"""Relay core in virtual time: range cutoff, records, delivery order, accounting."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from swarm.messages import MalformedMessage, PhiMsg, TargetMsg, encode
+from world.link import LinkModel, LinkParams
+from world.relay import Delivery, Record, Relay
+
+
+def make_relay(d: float = 0.5, seed: int = 0, target: LinkParams | None = None, **link: object) -> Relay:
+    return Relay(LinkModel(np.random.default_rng(seed), LinkParams(**link), target), d)  # type: ignore[arg-type]
+
+
+def phi(src: int, seq: int = 0, t: float = 0.0) -> bytes:
+    return encode(PhiMsg(src, seq, t, (1.0, 0.0, 0.0)))
+
+
+def target(seq: int = 0, t: float = 0.0, p: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> bytes:
+    return encode(TargetMsg("target", seq, t, p, (1.0, 0.0, 0.0)))
+
+
+def by_dst(records: list[Record]) -> dict[int, Record]:
+    return {r.dst: r for r in records}
+
+
+def test_range_cutoff_is_inclusive_at_d() -> None:
+    relay = make_relay(d=5.0)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (3.0, 4.0, 0.0), 0.0)  # exactly 5.0 away
+    relay.update_pose(3, (0.0, 0.0, math.nextafter(5.0, math.inf)), 0.0)  # just beyond
+    relay.update_pose(4, (0.0, -1.0, 0.0), 0.0)
+    records = by_dst(relay.send_phi(1, phi(1), 0.0))
+    assert set(records) == {2, 3, 4}  # never to itself
+    assert records[2].outcome == "delivered" and records[2].distance == 5.0
+    assert records[3].outcome == "dropped" and records[3].reason == "range"
+    assert records[3].distance > 5.0 and records[3].delivery_time is None
+    assert records[4].outcome == "delivered"
+
+
+def test_one_range_record_per_out_of_range_peer() -> None:
+    relay = make_relay(d=0.5)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    for j in range(2, 6):
+        relay.update_pose(j, (float(j), 0.0, 0.0), 0.0)
+    records = relay.send_phi(1, phi(1, seq=9), 1.0)
+    assert [(r.dst, r.reason, r.seq, r.send_time) for r in records] == [(j, "range", 9, 1.0) for j in range(2, 6)]
+    assert relay.in_flight() == []
+
+
+def test_range_uses_latest_pose() -> None:
+    relay = make_relay(d=0.5)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (1.0, 0.0, 0.0), 0.0)
+    assert relay.send_phi(1, phi(1), 0.0)[0].reason == "range"
+    relay.update_pose(2, (0.4, 0.0, 0.0), 0.1)
+    assert relay.send_phi(1, phi(1, seq=1), 0.1)[0].outcome == "delivered"
+    relay.update_pose(2, (1.0, 0.0, 0.0), 0.05)  # stale: ignored
+    assert relay.pose(2) == (0.4, 0.0, 0.0)
+
+
+def test_delivery_carries_payload_unchanged() -> None:
+    relay = make_relay(delay=0.1)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.1, 0.0, 0.0), 0.0)
+    payload = phi(1, seq=4, t=2.0)
+    (record,) = relay.send_phi(1, payload, 2.0)
+    assert record == Record("phi", 1, 2, 4, 2.0, "delivered", pytest.approx(0.1), delivery_time=pytest.approx(2.1))
+    assert relay.due(2.05) == []
+    assert relay.next_time() == pytest.approx(2.1)
+    (delivery,) = relay.due(2.1)
+    assert delivery == Delivery(pytest.approx(2.1), "phi", 1, 2, 4, 2.0, payload)
+    assert relay.next_time() is None
+
+
+def test_deliveries_in_time_order() -> None:
+    relay = make_relay(d=10.0, seed=3, delay=0.05, jitter=0.05, reorder=True)
+    for j in range(1, 6):
+        relay.update_pose(j, (0.1 * j, 0.0, 0.0), 0.0)
+    out: list[Delivery] = []
+    for k in range(200):
+        now = k * 0.01
+        for src in range(1, 6):
+            relay.send_phi(src, phi(src, seq=k, t=now), now)
+        batch = relay.due(now)
+        assert all(d.time <= now for d in batch)
+        out.extend(batch)
+    out.extend(relay.due(math.inf))
+    times = [d.time for d in out]
+    assert times == sorted(times)
+    assert len(out) == 200 * 5 * 4
+    assert relay.in_flight() == []
+
+
+def test_fifo_per_link_with_equal_times() -> None:
+    relay = make_relay(delay=0.1, jitter=0.05, seed=1)  # reorder off
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.1, 0.0, 0.0), 0.0)
+    for k in range(300):
+        relay.send_phi(1, phi(1, seq=k), k * 0.001)
+    seqs = [d.seq for d in relay.due(math.inf)]
+    assert seqs == list(range(300))  # ties keep send order
+
+
+def test_link_drops_are_recorded() -> None:
+    relay = make_relay(loss=1.0)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.1, 0.0, 0.0), 0.0)
+    (record,) = relay.send_phi(1, phi(1), 0.0)
+    assert (record.outcome, record.reason) == ("dropped", "loss")
+    assert relay.in_flight() == []
+
+
+def test_duplicates_give_two_records() -> None:
+    relay = make_relay(duplicate=1.0, delay=0.01)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.1, 0.0, 0.0), 0.0)
+    records = relay.send_phi(1, phi(1), 0.0)
+    assert [r.duplicate for r in records] == [False, True]
+    assert len(relay.in_flight()) == 2
+
+
+def test_sender_without_pose() -> None:
+    relay = make_relay()
+    relay.update_pose(2, (0.0, 0.0, 0.0), 0.0)
+    (record,) = relay.send_phi(1, phi(1), 0.0)
+    assert (record.dst, record.reason) == (2, "no_pose") and math.isnan(record.distance)
+
+
+def test_seq_from_argument_or_payload() -> None:
+    relay = make_relay()
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.1, 0.0, 0.0), 0.0)
+    assert relay.send_phi(1, phi(1, seq=5), 0.0)[0].seq == 5
+    assert relay.send_phi(1, b"opaque", 0.0, seq=6)[0].seq == 6
+    with pytest.raises(MalformedMessage):
+        relay.send_phi(1, phi(2), 0.0)  # payload from another agent
+    with pytest.raises(MalformedMessage):
+        relay.send_phi(1, b"\x00", 0.0)
+
+
+def test_send_target_reaches_every_agent() -> None:
+    relay = make_relay(d=0.5, delay=0.3, loss=0.5)  # agent links do not apply
+    for j in (1, 2, 3):
+        relay.update_pose(j, (10.0 * j, 0.0, 0.0), 0.0)
+    payload = target(seq=2, t=1.0)
+    records = relay.send_target(payload, 1.0)
+    assert [(r.kind, r.src, r.dst, r.seq, r.outcome, r.delivery_time) for r in records] == [
+        ("target", "target", j, 2, "delivered", 1.0) for j in (1, 2, 3)
+    ]
+    assert [r.distance for r in records] == [10.0, 20.0, 30.0]
+    assert [(d.dst, d.payload) for d in relay.due(1.0)] == [(j, payload) for j in (1, 2, 3)]
+
+
+def test_send_target_over_impaired_target_link() -> None:
+    relay = make_relay(target=LinkParams(delay=0.2))
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.link_model.set_link("target", 1, {"loss": 1.0})
+    relay.update_pose(2, (0.0, 0.0, 0.0), 0.0)
+    records = by_dst(relay.send_target(target(), 0.0, seq=0, p=(0.0, 0.0, 0.0)))
+    assert records[1].reason == "loss"
+    assert records[2].delivery_time == pytest.approx(0.2)
+    with pytest.raises(MalformedMessage):
+        relay.send_target(phi(1), 0.0)
+
+
+def test_accounting_adds_up() -> None:
+    relay = make_relay(d=0.6, seed=5, delay=0.1, jitter=0.05, loss=0.2, duplicate=0.1)
+    for j in range(1, 7):
+        relay.update_pose(j, (0.2 * j, 0.0, 0.0), 0.0)
+    records: list[Record] = []
+    popped = 0
+    for k in range(100):
+        for src in range(1, 7):
+            records += relay.send_phi(src, phi(src, seq=k), k * 0.02)
+        popped += len(relay.due(k * 0.02))
+    scheduled = sum(r.outcome == "delivered" for r in records)
+    assert scheduled == popped + len(relay.in_flight())
+    assert {r.reason for r in records if r.outcome == "dropped"} == {"range", "loss"}
+    assert relay.in_flight() == sorted(relay.in_flight(), key=lambda d: d.time)
+
+
+def test_same_seed_same_records() -> None:
+    def run(seed: int) -> list[Record]:
+        relay = make_relay(d=1.0, seed=seed, delay=0.05, jitter=0.02, loss=0.3)
+        for j in range(1, 5):
+            relay.update_pose(j, (0.3 * j, 0.0, 0.0), 0.0)
+        return [r for k in range(50) for src in range(1, 5) for r in relay.send_phi(src, phi(src, seq=k), k * 0.1)]
+
+    assert run(11) == run(11)
+    assert run(11) != run(12)
+
+
+def test_agents_and_removal() -> None:
+    relay = make_relay()
+    relay.update_pose(3, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(1, (0.1, 0.0, 0.0), 0.0)
+    assert relay.agents == [1, 3]
+    relay.remove_agent(3)
+    assert relay.agents == [1] and relay.pose(3) is None
+    assert relay.send_phi(1, phi(1), 0.0) == []
+
+
+def test_bad_range() -> None:
+    with pytest.raises(ValueError, match="comm_range"):
+        make_relay(d=-1.0)
+    with pytest.raises(ValueError, match="comm_range"):
+        make_relay(d=math.nan)
