@@ -358,7 +358,8 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
     - Multicast scouting is always off (a warning is logged if the user's
       file turned it on).
     - Gossip scouting is off unless the user's file sets
-      ``scouting/gossip/enabled``.
+      ``scouting/gossip/enabled``; ``scouting/delay`` is 0 unless the file
+      sets it (there is nothing to scout, so ``zenoh.open`` need not wait).
     - Listen endpoints are those given (flags, else the file). Without any: a
       router listens on a free port of 127.0.0.1, a peer on
       ``tcp/127.0.0.1:0`` and a client nowhere; Zenoh's own defaults
@@ -384,6 +385,10 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
     cfg.insert_json5("scouting/multicast/enabled", "false")
     if config_value(cfg, "scouting/gossip/enabled") is None:
         cfg.insert_json5("scouting/gossip/enabled", "false")
+    if config_value(cfg, "scouting/delay") is None:
+        # With multicast off there is nobody to scout: Zenoh's default 500 ms
+        # wait for scouted peers in zenoh.open() would only slow every start.
+        cfg.insert_json5("scouting/delay", "0")
 
     if opts.connect:
         cfg.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))

@@ -44,6 +44,7 @@ def pytest_runtest_makereport(
 @pytest.fixture(autouse=True, scope="session")
 def no_leftover_processes() -> Iterator[None]:
     """Fail the session if the test runner still has children at the end."""
+    __tracebackhide__ = True
     yield
     me = psutil.Process()
     left = []

@@ -61,6 +61,7 @@ def wait_for(
     soon as one of the ``watch`` processes has exited (no point waiting for
     a dead program).
     """
+    __tracebackhide__ = True
     watched = list(watch)
     deadline = time.monotonic() + timeout
     while True:
@@ -178,6 +179,7 @@ class ManagedProcess:
         ``stream`` is "stdout", "stderr" or "both". Fails fast if the program
         exits first.
         """
+        __tracebackhide__ = True
         regex = re.compile(pattern, re.MULTILINE)
 
         def find() -> re.Match[str] | None:

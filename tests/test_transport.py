@@ -202,6 +202,7 @@ def test_config_is_isolated_by_default(mode: str) -> None:
     assert config_value(cfg, "mode") == mode
     assert config_value(cfg, "scouting/multicast/enabled") is False
     assert config_value(cfg, "scouting/gossip/enabled") is False
+    assert config_value(cfg, "scouting/delay") == 0
     assert config_value(cfg, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
     for endpoint in listen_of(cfg):
         assert endpoint.startswith("tcp/127.0.0.1:"), endpoint
