@@ -78,6 +78,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", type=Path, help="a run directory (printed by 'swarm sim' / 'swarm run')")
     p.add_argument("--csv", type=Path, required=True, metavar="OUT_DIR", help="folder to write the CSV files into")
+    from swarm import launcher  # the emulator's flags live with it
+
+    launcher.add_parser(sub, _scenario_args)
     return parser
 
 
@@ -161,4 +164,10 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export}
+def cmd_run(args: argparse.Namespace) -> int:
+    from swarm import launcher
+
+    return launcher.cmd_run(args)
+
+
+COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run}

@@ -70,17 +70,25 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, str]]] = {
         "velocity": (["0", "0", "0"], "vec3expr", "velocity disturbance u_d added to every agent"),
         "start": (0.0, "nonneg", "time from which the disturbance applies, in s"),
     },
+    # Every field but seed and target_* is a world.link.LinkParams field of the same name.
     "network": {
-        "seed": (0, "int", "seed of the world's random generator (delay and loss)"),
+        "seed": (0, "int", "seed of the world's random generator (delay and loss): same seed, same network"),
         "delay": (0.0, "nonneg", "constant one-way delay in s"),
-        "jitter": (0.0, "nonneg", "delay jitter in s (half-width for uniform, std for normal)"),
+        "jitter": (0.0, "nonneg", "delay jitter in s (half-width for uniform, std for normal); delays clip at 0"),
         "jitter_dist": ("uniform", "choice:uniform|normal", "jitter distribution"),
         "loss": (0.0, "prob", "Bernoulli loss probability per message copy"),
-        "ge_p_gb": (0.0, "prob", "Gilbert-Elliott: P(good -> bad) per message; 0 = off"),
-        "ge_p_bg": (0.0, "prob", "Gilbert-Elliott: P(bad -> good) per message"),
+        "ge_p_gb": (0.0, "prob", "Gilbert-Elliott burst loss: P(good -> bad) per copy; 0 = off"),
+        "ge_p_bg": (0.5, "prob", "Gilbert-Elliott: P(bad -> good) per copy (mean burst = 1/ge_p_bg copies)"),
         "ge_loss_good": (0.0, "prob", "Gilbert-Elliott: loss probability in the good state"),
         "ge_loss_bad": (1.0, "prob", "Gilbert-Elliott: loss probability in the bad state"),
-        "reorder": (False, "bool", "allow copies on one link to overtake each other"),
+        "range_loss": ("off", "choice:off|log_distance", "distance-dependent loss on top of the hard range d"),
+        "range_d50": (1.0, "pos", "log_distance: distance in m with 50% loss"),
+        "range_n": (2.0, "pos", "log_distance: path-loss exponent (steepness)"),
+        "range_sigma_db": (4.0, "nonneg", "log_distance: shadowing std in dB (0 = hard step at range_d50)"),
+        "reorder": (False, "bool", "allow copies on one link to overtake each other (else FIFO per link)"),
+        "duplicate": (0.0, "prob", "probability that a copy is delivered twice"),
+        "rate_limit": (0.0, "nonneg", "copies per second admitted per directed link; 0 = unlimited"),
+        "rate_burst": (1.0, "pos", "token-bucket depth of the rate limit, in copies"),
         "target_delay": (0.0, "nonneg", "delay of the target-state link in s"),
         "target_loss": (0.0, "prob", "loss probability of the target-state link"),
     },
@@ -244,6 +252,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
         raise ScenarioError(
             f"law.delta0 ({resolved['law']['delta0']}) must be below the range law.d ({resolved['law']['d']})"
         )
+    _check_network(resolved["network"])
     positions = _initial_positions(resolved, law)
     resolved["agents"]["positions"] = positions.tolist()
     resolved["agents"]["count"] = len(positions)
@@ -259,6 +268,20 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
     for warning in assumption_warnings(scenario):
         log.warning("%s", warning)
     return scenario
+
+
+def link_fields(network: dict[str, Any]) -> dict[str, Any]:
+    """The [network] fields that are world.link.LinkParams fields."""
+    return {k: v for k, v in network.items() if k != "seed" and not k.startswith("target_")}
+
+
+def _check_network(network: dict[str, Any]) -> None:
+    from world.link import LinkParams  # the world owns the link model; validate with it
+
+    try:
+        LinkParams(**link_fields(network))
+    except (TypeError, ValueError) as exc:
+        raise ScenarioError(str(exc).replace("link.", "network.")) from None
 
 
 def _check(field: str, value: Any, kind: str) -> Any:

@@ -1,0 +1,57 @@
+"""Simulated time shared by every process of a run.
+
+All processes get one start epoch (unix wall time of simulated t = 0) and a
+time scale; ``sim = (wall - epoch) * scale``.  On one host every process reads
+the same wall clock; across hosts the clocks must be synchronised (NTP/PTP),
+which the README says.
+
+:class:`SimClock` takes its wall clock and its sleep as arguments, so the
+agent's loop and the world's delay queue run in tests on a fake clock
+without sleeping (the pattern of SimPy's RealtimeEnvironment: a virtual-time
+core with a thin real-time driver).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+
+@dataclass
+class SimClock:
+    epoch: float
+    scale: float = 1.0
+    wall: Callable[[], float] = field(default=time.time, repr=False)
+    sleep: Callable[[float], None] = field(default=time.sleep, repr=False)
+
+    def __post_init__(self) -> None:
+        if not self.scale > 0:
+            raise ValueError(f"time scale must be > 0, got {self.scale}")
+
+    def now(self) -> float:
+        """Current simulated time in seconds (negative before the epoch)."""
+        return (self.wall() - self.epoch) * self.scale
+
+    def wall_at(self, t: float) -> float:
+        return self.epoch + t / self.scale
+
+    def sleep_until(self, t: float) -> float:
+        """Sleep until simulated time ``t``; return how late we woke, in sim seconds."""
+        remaining = self.wall_at(t) - self.wall()
+        if remaining > 0:
+            self.sleep(remaining)
+        return max(0.0, self.now() - t)
+
+
+class FakeWall:
+    """A wall clock for tests: ``sleep`` advances it instead of waiting."""
+
+    def __init__(self, start: float = 1000.0) -> None:
+        self.t = start
+
+    def __call__(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.t += max(0.0, dt)

@@ -1,0 +1,339 @@
+"""``swarm run``: start the target, the world and n agents, run, stop, collect.
+
+The launcher runs the Zenoh router of the run inside its own process, on a
+free port of 127.0.0.1 (or joins an existing router with ``--connect``), and
+starts every other program as a child process connected to it.  It waits until
+every child has declared its liveliness token, publishes one start epoch,
+shows a status line while the run goes on, and then stops everything: the
+``stop`` message first, SIGTERM to whoever is still running after a grace
+period, SIGKILL after another.  Ctrl-C and SIGTERM take the same path.  A child
+that dies on its own is reported by name and status, recorded in the
+manifest, and makes the launcher exit non-zero.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from types import FrameType
+from typing import Any
+
+import numpy as np
+import psutil
+import zenoh
+
+from swarm import messages as M
+from swarm import rundir
+from swarm.logfile import JsonlWriter
+from swarm.procs import Child, describe_status, stop_all
+from swarm.scenario import Scenario, load
+from swarm.transport import Keys, TransportOptions, add_transport_args, options_from_args, open_session, start_router
+
+log = logging.getLogger("swarm.run")
+START_LEAD = 0.3  # wall seconds between the start message and the epoch
+READY_TIMEOUT = 60.0
+
+
+def add_parser(sub: Any, scenario_args: Callable[[argparse.ArgumentParser], None]) -> None:
+    p = sub.add_parser(
+        "run",
+        help="emulate the swarm: one OS process per agent over Zenoh",
+        description="Start the target, the world (the radio: range d, delay, loss from [network]) and one "
+        "process per agent, over Zenoh on loopback; run for time.duration simulated seconds "
+        "(time.scale: simulated seconds per wall second), stop everything and print the run directory.",
+        epilog="Examples: swarm run paper-case1;  swarm run quick --set network.loss=0.3 --set network.delay=0.05;  "
+        "swarm run paper-case2 --set time.scale=0.5",
+    )
+    scenario_args(p)
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument(
+        "--ready-timeout", type=float, default=READY_TIMEOUT, metavar="S",
+        help=f"seconds to wait for every process to be ready (default {READY_TIMEOUT:g})",
+    )
+    add_transport_args(p)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    sc = load(args.scenario, args.overrides)
+    opts = options_from_args(args)
+    run = rundir.create(sc, kind="emulation", mode="emulated", out=args.out)
+    launcher = Launcher(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet)
+    code = launcher.run()
+    print(run.path)
+    return code
+
+
+class Launcher:
+    def __init__(
+        self, scenario: Scenario, run: rundir.RunDir, opts: TransportOptions, *,
+        ready_timeout: float = READY_TIMEOUT, status: bool = True,
+    ) -> None:
+        self.sc = scenario
+        self.run_dir = run
+        self.opts = opts
+        self.keys = Keys(run.run_id)
+        self.ready_timeout = ready_timeout
+        self.show_status = status
+        self.children: list[Child] = []
+        self.alive: set[str] = set()
+        self.stop_requested = ""
+        self.events = JsonlWriter(run.role_log("launcher"))
+        self.live = LiveStatus(scenario)
+        self._lock = threading.Lock()
+
+    # -- the whole run -------------------------------------------------------
+    def run(self) -> int:
+        previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        t0 = psutil.Process().create_time()
+        status = "failed"
+        try:
+            with self._session() as (session, endpoint):
+                self._event("router", endpoint=endpoint)
+                self._declare(session)
+                self._spawn(endpoint)
+                ready = self._wait_ready()
+                if ready:
+                    ready_after = time.time() - t0
+                    self._event("ready", after=ready_after)
+                    self.run_dir.update(ready_after=ready_after, endpoint=endpoint)
+                    status = self._run_until_done(session)
+                else:
+                    status = "not ready"
+                self._stop_children(session)
+        finally:
+            stop_all(self.children, grace=0.0)  # no-op when already stopped; never leave one behind
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
+            self._finish(status)
+        return self._exit_code(status)
+
+    def _session(self) -> Any:
+        if self.opts.connect:
+            # Join an existing router (multi-host runs): children connect to it too.
+            return _joined(self.opts)
+        return start_router_with(self.opts.listen)
+
+    def _declare(self, session: zenoh.Session) -> None:
+        self.token = session.liveliness().declare_token(self.keys.alive("launcher", 0))
+        self.control = session.declare_publisher(self.keys.control)
+        self._subs = [
+            session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
+            session.declare_subscriber(self.keys.pose_out_all, self.live.on_pose),
+            session.declare_subscriber(self.keys.target_out, self.live.on_target),
+            session.declare_subscriber(f"{self.keys.prefix}/status/world", self.live.on_world),
+        ]
+
+    def _spawn(self, endpoint: str) -> None:
+        base = ["--run-dir", str(self.run_dir.path), "--connect", endpoint]
+        specs: list[tuple[str, str, int | str, list[str]]] = [
+            ("world", "world", "world", ["-m", "world"]),
+            ("target", "target", "target", ["-m", "target"]),
+        ] + [(f"agent-{i}", "agent", i, ["-m", "agent", "--id", str(i)]) for i in range(1, self.sc.n + 1)]
+        for name, role, ident, module in specs:
+            child = Child(name, role, ident, [sys.executable, *module, *base], self.run_dir.logs / f"{name}.out")
+            child.start()
+            self.children.append(child)
+            self._event("spawn", name=name, pid=child.pid)
+        self.run_dir.update(processes=[c.manifest_entry() for c in self.children])
+
+    def _expected_tokens(self) -> set[str]:
+        return {self.keys.alive(c.role, c.ident) for c in self.children}
+
+    def _wait_ready(self) -> bool:
+        deadline = time.monotonic() + self.ready_timeout
+        expected = self._expected_tokens()
+        while True:
+            with self._lock:
+                if expected <= self.alive:
+                    return True
+            if self.stop_requested:
+                return False
+            dead = [c for c in self.children if c.poll() is not None]
+            if dead:
+                for c in dead:
+                    c.died_early = True
+                    log.error("%s %s before it was ready (output: %s)", c.name, describe_status(c.poll()), c.output)
+                return False
+            if time.monotonic() > deadline:
+                with self._lock:
+                    missing = sorted(k.rsplit("/", 2)[-2] + " " + k.rsplit("/", 1)[-1] for k in expected - self.alive)
+                log.error("not ready after %.0f s: %s", self.ready_timeout, ", ".join(missing))
+                return False
+            time.sleep(0.02)
+
+    def _run_until_done(self, session: zenoh.Session) -> str:
+        epoch = time.time() + START_LEAD
+        scale = float(self.sc.raw["time"]["scale"])
+        start = M.encode(M.StartMsg(src="launcher", seq=0, t=0.0, epoch=epoch, scale=scale))
+        self.control.put(start)
+        self._event("start", epoch=epoch, scale=scale)
+        self.run_dir.update(epoch=epoch, scale=scale)
+        end_wall = epoch + (self.sc.duration + 1.0) / scale  # the world lingers 0.5 s for in-flight copies
+        last_print = 0.0
+        status = "finished"
+        while True:
+            now = time.time()
+            sim_now = (now - epoch) * scale
+            for c in self.children:
+                code = c.poll()
+                # Exiting 0 once the duration is over is the normal end; anything else is a death.
+                if code is not None and not c.died_early and (code != 0 or sim_now < self.sc.duration - 0.1):
+                    c.died_early = True
+                    self._event("died", name=c.name, status=describe_status(c.poll()))
+                    log.error("%s %s during the run (output: %s)", c.name, describe_status(c.poll()), c.output)
+            if self.stop_requested:
+                status = f"stopped by {self.stop_requested}"
+                break
+            if all(c.poll() is not None for c in self.children) or now >= end_wall:
+                break
+            if self.show_status and now - last_print >= (0.25 if sys.stderr.isatty() else 2.0):
+                self._print_status((now - epoch) * scale)
+                last_print = now
+            time.sleep(0.05)
+        if self.show_status:
+            self._print_status(min(self.sc.duration, (time.time() - epoch) * scale), final=True)
+        return status
+
+    def _stop_children(self, session: zenoh.Session) -> None:
+        self.control.put(M.encode(M.StopMsg(src="launcher", seq=1, t=0.0)))
+        stop_all(self.children, grace=5.0)
+
+    def _finish(self, status: str) -> None:
+        died = [c.name for c in self.children if c.died_early or (c.poll() not in (0, None))]
+        self.run_dir.update(
+            status=status if not died else f"{status}; failed: {', '.join(died)}",
+            finished=time.time(),
+            processes=[c.manifest_entry() for c in self.children],
+        )
+        self._event("finish", status=status, failed=died)
+        self.events.close()
+        for sub in getattr(self, "_subs", []):
+            _quietly(sub.undeclare)
+        for entity in (getattr(self, "token", None), getattr(self, "control", None)):
+            if entity is not None:
+                _quietly(entity.undeclare)
+        for c in self.children:
+            if c.died_early or c.poll() not in (0, None):
+                print(f"swarm run: {c.name} (pid {c.pid}) {describe_status(c.poll())}; see {c.output}", file=sys.stderr)
+
+    def _exit_code(self, status: str) -> int:
+        if status.startswith("stopped by SIGINT"):
+            return 130
+        if status.startswith("stopped by SIGTERM"):
+            return 143
+        failed = any(c.died_early or c.poll() not in (0, None) for c in self.children)
+        return 1 if failed or status != "finished" else 0
+
+    # -- callbacks -----------------------------------------------------------
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(key)
+            else:
+                self.alive.discard(key)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.stop_requested = signal.Signals(signum).name
+
+    def _event(self, what: str, **fields: Any) -> None:
+        self.events.write({"kind": "event", "t_wall": time.time(), "source": "launcher", "event": what, **fields})
+        self.events.flush()
+
+    def _print_status(self, t: float, final: bool = False) -> None:
+        with self._lock:
+            agents_alive = sum(1 for k in self.alive if "/alive/agent/" in k)
+        line = f"t={max(t, 0.0):6.2f}/{self.sc.duration:g}s  agents {agents_alive}/{self.sc.n}  {self.live.summary()}"
+        if sys.stderr.isatty():
+            print(f"\r{line}", end="\n" if final else "", file=sys.stderr, flush=True)
+        else:
+            print(line, file=sys.stderr, flush=True)
+
+
+class LiveStatus:
+    """What the status line shows, from the poses, target states and world status on Zenoh."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.rho = scenario.law.rho
+        self.poses: dict[int, np.ndarray] = {}
+        self.target: np.ndarray | None = None
+        self.world: dict[str, Any] = {}
+        self.bad = 0
+
+    def on_pose(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = M.decode(sample.payload.to_bytes(), expect_kind="pose")
+        except M.MalformedMessage:
+            self.bad += 1  # the world and the agents count and log these; the status line only skips them
+            return
+        self.poses[msg.src] = np.asarray(msg.p)
+
+    def on_target(self, sample: zenoh.Sample) -> None:
+        try:
+            self.target = np.asarray(M.decode(sample.payload.to_bytes(), expect_kind="target").p)
+        except M.MalformedMessage:
+            self.bad += 1
+
+    def on_world(self, sample: zenoh.Sample) -> None:
+        try:
+            status = json.loads(sample.payload.to_bytes())
+        except (ValueError, UnicodeDecodeError):
+            return
+        if isinstance(status, dict):
+            self.world = status
+
+    def summary(self) -> str:
+        w = self.world
+        dropped = w.get("dropped", {}) if isinstance(w.get("dropped"), dict) else {}
+        parts = [f"msgs delivered {w.get('delivered', 0)} dropped {sum(v for v in dropped.values() if isinstance(v, int))}"]
+        poses = dict(self.poses)
+        if self.target is not None and poses:
+            err = max(abs(float(np.linalg.norm(p - self.target)) - self.rho) for p in poses.values())
+            parts.append(f"worst radius err {err:.3f} m")
+        if len(poses) >= 2:
+            ids = sorted(poses)
+            best = min(
+                ((float(np.linalg.norm(poses[a] - poses[b])), a, b) for k, a in enumerate(ids) for b in ids[k + 1 :]),
+            )
+            parts.append(f"closest pair {best[1]}-{best[2]} {best[0]:.3f} m")
+        return "  ".join(parts)
+
+
+@contextlib.contextmanager
+def _joined(opts: TransportOptions) -> Iterator[tuple[zenoh.Session, str]]:
+    """A client session on an existing router; children connect to the same endpoint."""
+    with open_session(opts) as session:
+        yield session, opts.connect[0]
+
+
+@contextlib.contextmanager
+def start_router_with(listen: tuple[str, ...]) -> Iterator[tuple[zenoh.Session, str]]:
+    """The run's router: a free loopback port, or the endpoints the user asked for."""
+    if not listen:
+        with start_router() as (session, endpoint):
+            yield session, endpoint
+    else:
+        with open_session(TransportOptions(mode="router", listen=listen)) as session:
+            yield session, _loopback_for(listen[0])
+
+
+def _loopback_for(endpoint: str) -> str:
+    """Where local children connect to reach a router listening on ``endpoint``."""
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    return f"{proto}/127.0.0.1:{port}" if host in ("0.0.0.0", "[::]", "") else endpoint
+
+
+def _quietly(fn: Callable[[], Any]) -> None:
+    try:
+        fn()
+    except zenoh.ZError:
+        pass
+

@@ -1,0 +1,226 @@
+"""What every emulator process does the same way: join the run, wait for the
+start, run a fixed-rate loop in simulated time, refuse bad messages, stop cleanly.
+
+A process (agent, target or world) is started by the launcher with the run
+directory and its id.  It reads the resolved scenario from the run directory,
+opens one Zenoh session, declares its liveliness token
+``<prefix>/alive/<role>/<id>`` once it is ready, and waits for the launcher's
+``start`` message, which carries the shared epoch and time scale.
+
+It stops, writing a final ``stop`` event and closing its session, when the
+launcher says ``stop``, when its duration is over, on SIGTERM or SIGINT, or
+when the launcher's liveliness token disappears (the launcher died): no
+orphan outlives its run.
+
+Every message is decoded by :func:`swarm.messages.decode`; a malformed one is
+dropped, counted by reason, logged (the first ``MALFORMED_LOGGED`` of them in
+full), and never stops the process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+import signal
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import zenoh
+
+from swarm import messages as M
+from swarm.clock import SimClock
+from swarm.logfile import JsonlWriter
+from swarm.rundir import RunDir, open_existing
+from swarm.scenario import Scenario, load
+from swarm.transport import Keys, TransportOptions, add_transport_args, open_session
+
+log = logging.getLogger(__name__)
+MALFORMED_LOGGED = 50
+START_TIMEOUT = 120.0  # wall seconds to wait for the launcher's start message
+
+
+def node_parser(prog: str, description: str, *, with_id: bool) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("--run-dir", type=Path, required=True, help="the run directory made by the launcher")
+    if with_id:
+        parser.add_argument("--id", type=int, required=True, help="agent id, 1..n")
+    add_transport_args(parser)
+    return parser
+
+
+class Node:
+    """One emulator process's runtime: session, log, start/stop, clock."""
+
+    def __init__(self, role: str, ident: int | str, run_dir: Path, opts: TransportOptions) -> None:
+        self.role = role
+        self.ident = ident
+        self.run: RunDir = open_existing(run_dir)
+        self.scenario: Scenario = load(run_dir / "scenario.toml")
+        self.keys = Keys(self.run.run_id)
+        self.opts = opts
+        name = f"agent-{ident}" if role == "agent" else role
+        self._writer = JsonlWriter(self.run.logs / f"{name}.jsonl")
+        self._write_lock = threading.Lock()
+        self.started = threading.Event()
+        self.stopping = threading.Event()
+        self.stop_reason = ""
+        self.clock: SimClock | None = None
+        self.malformed: Counter[str] = Counter()
+        self.session: zenoh.Session | None = None
+        self._undeclare: list[Any] = []
+
+    # -- logging -----------------------------------------------------------
+    def write(self, record: dict[str, Any]) -> None:
+        with self._write_lock:
+            self._writer.write(record)
+
+    def event(self, name: str, **fields: Any) -> None:
+        self.write({"kind": "event", "t": self.now(), "source": self.name, "event": name, **fields})
+
+    @property
+    def name(self) -> str:
+        return f"{self.role}-{self.ident}" if self.role == "agent" else self.role
+
+    def now(self) -> float:
+        """Simulated time; before the start message, -1 (logged only by early events)."""
+        return self.clock.now() if self.clock is not None else -1.0
+
+    # -- messages ----------------------------------------------------------
+    def subscribe(
+        self,
+        key: str,
+        kind: str | tuple[str, ...],
+        handler: Callable[[Any, str], None],
+        *,
+        src_from_key: Callable[[str], int | str | None] | None = None,
+    ) -> None:
+        """Subscribe to ``key``; ``handler(msg, key)`` gets only valid messages of ``kind`` (or kinds)."""
+        assert self.session is not None
+        kinds = (kind,) if isinstance(kind, str) else kind
+        one_kind = kinds[0] if len(kinds) == 1 else None
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            key_str = str(sample.key_expr)
+            try:
+                expect = src_from_key(key_str) if src_from_key else None
+                if src_from_key and expect is None:
+                    raise M.MalformedMessage(f"key {key_str!r} names no valid sender")
+                msg = M.decode(sample.payload.to_bytes(), expect_kind=one_kind, expect_src=expect)
+                if msg.kind not in kinds:
+                    raise M.MalformedMessage(f"field 'kind': expected one of {', '.join(kinds)}, got {msg.kind!r}")
+            except M.MalformedMessage as exc:
+                self._refuse(key_str, exc.reason)
+                return
+            try:
+                handler(msg, key_str)
+            except Exception:  # a handler bug must not kill Zenoh's callback thread silently
+                log.exception("%s: handling a %s message on %s failed", self.name, kind, key_str)
+
+        self._undeclare.append(self.session.declare_subscriber(key, on_sample))
+
+    def _refuse(self, key: str, reason: str) -> None:
+        self.malformed[reason.split(":")[0]] += 1
+        total = sum(self.malformed.values())
+        if total <= MALFORMED_LOGGED:
+            self.event("malformed", key=key, reason=reason)
+        if total == 1 or total % 1000 == 0:
+            log.warning("%s: dropped malformed message on %s: %s (%d so far)", self.name, key, reason, total)
+
+    def publisher(self, key: str) -> zenoh.Publisher:
+        assert self.session is not None
+        pub = self.session.declare_publisher(key)
+        self._undeclare.append(pub)
+        return pub
+
+    # -- lifecycle ---------------------------------------------------------
+    def stop(self, reason: str) -> None:
+        if not self.stopping.is_set():
+            self.stop_reason = reason
+            self.stopping.set()
+
+    def serve(self, body: Callable[[], None], *, setup: Callable[[], None] = lambda: None) -> int:
+        """Open the session, run ``setup``, declare ready, wait for start, run ``body``."""
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._on_signal)
+        status = 0
+        try:
+            with open_session(self.opts) as session:
+                self.session = session
+                self.subscribe(self.keys.control, ("start", "stop"), self._on_control)
+                self._undeclare.append(
+                    session.liveliness().declare_subscriber(self.keys.alive("launcher", 0), self._on_launcher)
+                )
+                setup()
+                self._undeclare.append(session.liveliness().declare_token(self.keys.alive(self.role, self.ident)))
+                if not self._wait_start():
+                    status = 0 if self.stopping.is_set() else 3
+                else:
+                    self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid())
+                    body()
+                self.event("stop", reason=self.stop_reason or "finished", malformed=dict(self.malformed))
+                for entity in reversed(self._undeclare):
+                    try:
+                        entity.undeclare()
+                    except zenoh.ZError:
+                        pass
+        finally:
+            self._writer.close()
+        return status
+
+    def _wait_start(self) -> bool:
+        deadline = time.monotonic() + START_TIMEOUT
+        while not self.started.is_set():
+            if self.stopping.is_set():
+                return False
+            if time.monotonic() > deadline:
+                log.error("%s: no start message from the launcher within %.0f s", self.name, START_TIMEOUT)
+                self.stop_reason = "no start message"
+                return False
+            self.started.wait(0.05)
+        return True
+
+    def _on_control(self, msg: M.StartMsg | M.StopMsg, key: str) -> None:
+        if isinstance(msg, M.StopMsg):
+            self.stop("launcher said stop")
+        elif not self.started.is_set():
+            self.clock = SimClock(msg.epoch, msg.scale, sleep=self.stopping.wait)  # type: ignore[arg-type]
+            self.started.set()
+
+    def _on_launcher(self, sample: zenoh.Sample) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:
+            self.stop("the launcher is gone")
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.stop(f"signal {signal.Signals(signum).name}")
+
+    def run_periodic(self, rate: float, step: Callable[[float, int, float], None], *, until: float) -> None:
+        """Call ``step(now, k, late)`` at simulated times k / rate until ``until``.
+
+        A tick that comes due while the previous one is still running (or the
+        process was paused) runs at once, and the ticks missed meanwhile are
+        skipped, not replayed in a burst.
+        """
+        assert self.clock is not None
+        dt = 1.0 / rate
+        k = max(0, math.ceil(self.clock.now() / dt - 1e-9))
+        while not self.stopping.is_set():
+            t_k = k * dt
+            if t_k > until + 1e-9:
+                self.stop("duration reached")
+                break
+            self.clock.sleep_until(t_k)
+            if self.stopping.is_set():
+                break
+            now = self.clock.now()
+            step(now, k, now - t_k)
+            # Skip the ticks whose time has already passed rather than replaying them.
+            k = max(k + 1, math.floor(self.clock.now() / dt + 1e-9) + 1 if now - t_k > dt else k + 1)
+
+

@@ -1,0 +1,124 @@
+"""Child processes of the launcher: start each in its own process group, stop the whole group.
+
+Each child gets its own session (``start_new_session``), so a Ctrl-C in the
+terminal reaches only the launcher, which then stops the children in order;
+and stopping a child's group also stops anything the child started.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+
+def describe_status(returncode: int | None) -> str:
+    """'exit 0', 'exit 3', 'killed by SIGKILL', or 'running'."""
+    if returncode is None:
+        return "running"
+    if returncode < 0:
+        try:
+            return f"killed by {signal.Signals(-returncode).name}"
+        except ValueError:
+            return f"killed by signal {-returncode}"
+    return f"exit {returncode}"
+
+
+@dataclass
+class Child:
+    """One child process with its output going to ``output`` (a file)."""
+
+    name: str
+    role: str
+    ident: int | str
+    args: list[str]
+    output: Path
+    env: dict[str, str] | None = None
+    proc: subprocess.Popen[bytes] | None = field(default=None, repr=False)
+    started: float | None = None
+    stopped: float | None = None
+    died_early: bool = False  # exited before the launcher asked it to stop
+    _out: IO[bytes] | None = field(default=None, repr=False)
+
+    def start(self) -> None:
+        self.output.parent.mkdir(parents=True, exist_ok=True)
+        self._out = self.output.open("ab")
+        self.proc = subprocess.Popen(
+            self.args, stdout=self._out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True, env=self.env,
+        )
+        self.started = time.time()
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc else None
+
+    def poll(self) -> int | None:
+        if self.proc is None:
+            return None
+        code = self.proc.poll()
+        if code is not None and self.stopped is None:
+            self.stopped = time.time()
+        return code
+
+    def signal_group(self, sig: int) -> None:
+        if self.proc is None:
+            return
+        try:
+            os.killpg(self.proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            pass
+
+    def wait(self, timeout: float) -> int | None:
+        if self.proc is None:
+            return None
+        try:
+            self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+        return self.poll()
+
+    def close(self) -> None:
+        if self._out is not None:
+            self._out.close()
+            self._out = None
+
+    def manifest_entry(self) -> dict[str, Any]:
+        code = self.poll()
+        return {
+            "name": self.name,
+            "role": self.role,
+            "id": self.ident,
+            "pid": self.pid,
+            "start": self.started,
+            "stop": self.stopped,
+            "exit_code": code,
+            "status": describe_status(code),
+            "died_early": self.died_early,
+            "output": str(self.output.name),
+        }
+
+
+def stop_all(children: list[Child], *, grace: float = 5.0, term_grace: float = 3.0) -> None:
+    """Wait ``grace`` s for children to exit by themselves, then SIGTERM their
+    groups, then SIGKILL after ``term_grace`` s.  Every child is reaped; the
+    remaining members of each group are killed too."""
+    deadline = time.monotonic() + grace
+    for c in children:
+        c.wait(max(0.0, deadline - time.monotonic()))
+    running = [c for c in children if c.poll() is None]
+    for c in running:
+        c.signal_group(signal.SIGTERM)
+    deadline = time.monotonic() + term_grace
+    for c in running:
+        c.wait(max(0.0, deadline - time.monotonic()))
+    for c in children:
+        if c.poll() is None:
+            c.signal_group(signal.SIGKILL)
+            c.wait(5.0)
+        c.signal_group(signal.SIGKILL)  # anything the child left in its group
+        c.close()

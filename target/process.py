@@ -1,0 +1,42 @@
+"""The target process: follows the scenario's motion, publishes on ``target/state``.
+
+It publishes its state at t = 0 as soon as the start message arrives (before
+the epoch), so agents know the target before their first tick; then at
+``target.rate`` Hz.  Each publication is also a ``state`` record in
+``logs/target.jsonl``.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+from swarm import messages as M
+from swarm.motion import TargetMotion
+from swarm.node import Node, node_parser
+from swarm.records import target_record
+from swarm.transport import options_from_args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = node_parser("python -m target", "The target process (started by 'swarm run').", with_id=False).parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="target: %(levelname)s: %(message)s", stream=sys.stderr)
+    node = Node("target", "target", args.run_dir, options_from_args(args))
+    motion = TargetMotion(node.scenario.target_position0, node.scenario.target_velocity)
+    state = {}
+
+    def setup() -> None:
+        state["pub"] = node.publisher(node.keys.target_out)
+
+    def publish(t: float, seq: int) -> None:
+        t = max(t, 0.0)
+        p, v = motion.position(t), motion.velocity(t)
+        state["pub"].put(M.encode(M.TargetMsg(src="target", seq=seq, t=t, p=tuple(p), v=tuple(v))))  # type: ignore[arg-type]
+        node.write(target_record(t, p, v, seq))
+
+    def body() -> None:
+        publish(0.0, 0)
+        rate = float(node.scenario.raw["target"]["rate"])
+        node.run_periodic(rate, lambda now, k, late: publish(now, k + 1), until=node.scenario.duration)
+
+    return node.serve(body, setup=setup)

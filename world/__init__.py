@@ -1,0 +1,1 @@
+"""The radio: relays each agent's messages to the agents in range, with delay and loss."""
