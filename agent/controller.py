@@ -19,7 +19,9 @@ It never reads another agent's position.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -51,6 +53,7 @@ class AgentCore:
         self.u_held = np.zeros(3)  # input held since the last tick (zero-order hold)
         self.t_last: float | None = None
         self.received: list[list[float]] = []  # [src, seq, t_sent, t_recv] since the last tick
+        self.extra_disturbances: list[Callable[[float], Any]] = []  # from disturb faults
         self.stale_dropped = 0
 
     def on_phi(self, msg: PhiMsg, t_recv: float) -> None:
@@ -68,6 +71,13 @@ class AgentCore:
         if self.target is None or msg.seq > self.target.seq or msg.t > self.target.t:
             self.target = msg
 
+    def disturbance(self, t: float) -> np.ndarray:
+        """u_d(t): the scenario's disturbance plus any disturb faults."""
+        ud = self.scenario.disturbance_at(t)
+        for extra in self.extra_disturbances:
+            ud = ud + np.asarray(extra(t), dtype=float)
+        return ud
+
     def neighbours(self, now: float) -> list[int]:
         return sorted(j for j, h in self.heard.items() if now - h.t_recv <= self.freshness)
 
@@ -80,7 +90,7 @@ class AgentCore:
         still and sends nothing.
         """
         if self.t_last is not None and now > self.t_last:
-            self.p = self.p + (self.u_held + self.scenario.disturbance_at(self.t_last)) * (now - self.t_last)
+            self.p = self.p + (self.u_held + self.disturbance(self.t_last)) * (now - self.t_last)
         self.t_last = now
         received, self.received = self.received, []
         if self.target is None:
@@ -94,7 +104,7 @@ class AgentCore:
         out = L.control_batch(self.p[None, :], tp, tv, nb, np.ones((1, len(ids)), dtype=bool), self.params)
         self.u_held = out.u[0].copy()
         record = tick_record(
-            now, k, self.p, out, 0, ids, disturbance=self.scenario.disturbance_at(now), target_p=tp, late=late
+            now, k, self.p, out, 0, ids, disturbance=self.disturbance(now), target_p=tp, late=late
         )
         record["rx"] = received
         record["target_age"] = now - self.target.t

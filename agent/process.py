@@ -11,12 +11,16 @@ from __future__ import annotations
 import logging
 import queue
 import sys
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from agent.controller import AgentCore
+from swarm import faults as F
 from swarm import messages as M
+from swarm.expr import VectorExpression
+from swarm.logfile import iter_jsonl
 from swarm.node import Node, node_parser
 from swarm.transport import options_from_args
 
@@ -26,17 +30,33 @@ log = logging.getLogger("agent")
 def main(argv: list[str] | None = None) -> int:
     args = node_parser("python -m agent", "One emulated agent (started by 'swarm run').", with_id=True).parse_args(argv)
     logging.basicConfig(level=logging.INFO, format=f"agent {args.id}: %(levelname)s: %(message)s", stream=sys.stderr)
-    node = Node("agent", args.id, args.run_dir, options_from_args(args))
+    node = Node("agent", args.id, args.run_dir, options_from_args(args), resume=args.resume)
     if not 1 <= args.id <= node.scenario.n:
         log.error("--id %d: the scenario has agents 1..%d", args.id, node.scenario.n)
         return 2
-    return AgentProcess(node).serve()
+    position = last_position(node.run.agent_log(args.id)) if args.resume else None
+    if args.resume:
+        node.event("resume", p=None if position is None else position.tolist())
+    return AgentProcess(node, position).serve()
+
+
+def last_position(log_path: Path) -> np.ndarray | None:
+    """The position of this agent's last recorded tick (a restart rejoins from there)."""
+    if not log_path.exists():
+        return None
+    last = None
+    for record in iter_jsonl(log_path):
+        if record.get("kind") in ("tick", "wait"):
+            last = record["p"]
+    return None if last is None else np.asarray(last, dtype=float)
 
 
 class AgentProcess:
-    def __init__(self, node: Node) -> None:
+    def __init__(self, node: Node, position: np.ndarray | None = None) -> None:
         self.node = node
-        self.core = AgentCore(node.ident, node.scenario)  # type: ignore[arg-type]
+        self.core = AgentCore(node.ident, node.scenario, position)  # type: ignore[arg-type]
+        self.rate = float(node.scenario.raw["time"]["control_rate"])
+        self.faults: dict[str, tuple[F.Fault, float]] = {}  # id -> (fault, applied at)
         # Zenoh callbacks run on Zenoh's threads: hand messages to the tick through a queue.
         self.inbox: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()
 
@@ -49,18 +69,78 @@ class AgentProcess:
         node.subscribe(node.keys.target_in(i), "target", lambda m, k: self.inbox.put(("target", m, node.now())))
         self.pose_pub = node.publisher(node.keys.pose_out(i))
         self.phi_pub = node.publisher(node.keys.phi_out(i))
+        node.serve_faults(f"agent/{i}", self._on_fault)
+
+    # -- faults on this agent (slow, skew, disturb), from the launcher -------------
+    def _on_fault(self, request: dict[str, Any]) -> dict[str, Any]:
+        # Applied by the tick loop's thread, so the core is never changed under a running tick.
+        done: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
+        if request.get("op") == "clear":
+            ident = str(request.get("id"))
+            if ident not in self.faults:
+                raise F.FaultError(f"agent {self.node.ident} has no active fault {ident!r}")
+        else:
+            fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
+            if fault.owner != "agent" or not fault.id:
+                raise F.FaultError(f"agent {self.node.ident} cannot apply {fault.kind}")
+        self.inbox.put(("fault", request, done.put))  # type: ignore[arg-type]
+        try:
+            return done.get(timeout=2.0)
+        except queue.Empty:
+            return {"ok": False, "error": f"agent {self.node.ident} did not apply the fault within 2 s (paused?)"}
+
+    def _apply_fault(self, request: dict[str, Any], now: float) -> dict[str, Any]:
+        if request.get("op") == "clear":
+            self._clear(str(request["id"]), now, "requested")
+            return {"ok": True, "t": now}
+        fault = F.from_dict(request["fault"], n_agents=self.node.scenario.n)
+        self.faults[fault.id] = (fault, now)
+        self._configure()
+        self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
+        return {"ok": True, "t": now, "applied": fault.describe()}
+
+    def _clear(self, ident: str, now: float, why: str) -> None:
+        fault, _ = self.faults.pop(ident)
+        self._configure()
+        self.node.event("fault_cleared", id=ident, fault=fault.to_dict(), why=why)
+
+    def _configure(self) -> None:
+        """Rate, clock offset and extra disturbance from the active faults (last applied wins)."""
+        self.rate = float(self.node.scenario.raw["time"]["control_rate"])
+        offset = 0.0
+        self.core.extra_disturbances = []
+        for fault, _ in self.faults.values():
+            if fault.kind == "slow":
+                self.rate = fault.params["rate"]
+            elif fault.kind == "skew":
+                offset = fault.params["offset"]
+            elif fault.kind == "disturb":
+                self.core.extra_disturbances.append(VectorExpression(fault.params["velocity"], "disturb.velocity"))
+        assert self.node.clock is not None
+        self.node.clock.offset = offset
 
     def _loop(self) -> None:
         sc = self.node.scenario
-        self.node.run_periodic(float(sc.raw["time"]["control_rate"]), self._tick, until=sc.duration)
+        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration)
 
     def _tick(self, now: float, k: int, late: float) -> None:
+        for ident, (fault, applied) in list(self.faults.items()):
+            if fault.duration is not None and now >= applied + fault.duration:
+                self._clear(ident, now, "duration over")
         while True:
             try:
-                kind, msg, t_recv = self.inbox.get_nowait()
+                kind, msg, extra = self.inbox.get_nowait()
             except queue.Empty:
                 break
-            (self.core.on_phi if kind == "phi" else self.core.on_target)(msg, t_recv)
+            if kind == "phi":
+                self.core.on_phi(msg, extra)
+            elif kind == "target":
+                self.core.on_target(msg, extra)
+            else:
+                try:
+                    extra(self._apply_fault(msg, now))
+                except F.FaultError as exc:
+                    extra({"ok": False, "error": str(exc)})
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
         self.pose_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=now, p=tuple(self.core.p))))  # type: ignore[arg-type]

@@ -78,6 +78,31 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", type=Path, help="a run directory (printed by 'swarm sim' / 'swarm run')")
     p.add_argument("--csv", type=Path, required=True, metavar="OUT_DIR", help="folder to write the CSV files into")
+    from swarm import faults
+
+    p = sub.add_parser(
+        "fault",
+        help="inject a fault into a running swarm",
+        description="Apply a network, process or physics fault to a running swarm (swarm run), live. "
+        "The launcher hands it to its owner (world, agent or itself), waits for the acknowledgement and "
+        "prints what was applied.  Special forms: 'swarm fault RUN list' (active faults), "
+        "'swarm fault RUN clear ID|all'.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="fault kinds and fields:\n" + _fault_table(faults) + "\n\nexamples:\n"
+        "  swarm fault runs/X loss 0.3 --agent 2 --for 5\n"
+        "  swarm fault runs/X partition 1,2 3 --for 4\n"
+        "  swarm fault runs/X delay 0.05 jitter=0.01 dist=normal --link 1:2\n"
+        "  swarm fault runs/X kill 3        (then: swarm fault runs/X restart 3)\n"
+        "  swarm fault runs/X pause 2 --for 1.5\n"
+        "  swarm fault runs/X disturb 0 0.3 0 --agent 1 --for 2",
+    )
+    p.add_argument("run", help="the run directory (or run id under runs/) of a running 'swarm run'")
+    p.add_argument("words", nargs="+", metavar="KIND [VALUE ...]", help="the fault, e.g. 'loss 0.3'")
+    p.add_argument("--agent", type=int, help="scope: one agent (network faults: every link to or from it)")
+    p.add_argument("--link", metavar="I:J", help="scope: the directed link from agent I to agent J")
+    p.add_argument("--for", dest="duration", type=float, metavar="T", help="clear it after T simulated seconds")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the acknowledgement")
+
     from swarm import launcher  # the emulator's flags live with it
 
     launcher.add_parser(sub, _scenario_args)
@@ -91,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     try:
         return int(COMMANDS[args.command](args) or 0)
-    except (CliError, scenario_mod.ScenarioError, FileNotFoundError, FileExistsError, ValueError) as exc:
+    except (CliError, scenario_mod.ScenarioError, FileNotFoundError, FileExistsError, ValueError, OSError) as exc:
         print(f"swarm {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
@@ -156,6 +181,69 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fault_table(faults) -> str:  # type: ignore[no-untyped-def]
+    rows = []
+    for kind, (owner, spec, _) in faults.KINDS.items():
+        names = " ".join(n.upper() if d is faults.REQUIRED else f"[{n}={d}]" for n, _, d in spec)
+        if kind == "partition":
+            names = "GROUP GROUP ... (e.g. 1,2 3)"
+        words = " ".join(w for w in ("AGENT" if kind in faults.AGENT_FIRST else "", names) if w)
+        rows.append(f"  {kind:16s} {words:46s} ({owner})")
+    return "\n".join(rows)
+
+
+def cmd_fault(args: argparse.Namespace) -> int:
+    import json
+
+    from swarm import faults
+    from swarm.transport import Keys, TransportOptions, open_session
+
+    run = rundir.open_existing(_run_path(args.run))
+    if run.manifest.get("kind") != "emulation":
+        raise CliError(f"{run.path} is an ideal simulation, not an emulated run: faults apply to 'swarm run'")
+    if run.manifest.get("status") != "running" or not run.manifest.get("endpoint"):
+        raise CliError(f"run {run.run_id} is not running (status: {run.manifest.get('status')})")
+    words = args.words
+    if words[0] == "list":
+        request: dict = {"op": "list"}
+    elif words[0] == "clear":
+        if len(words) != 2:
+            raise CliError("usage: swarm fault RUN clear ID|all")
+        request = {"op": "clear", "id": words[1]}
+    else:
+        n = int(run.manifest.get("n_agents", 0)) or None
+        fault = faults.from_words(words, agent=args.agent, link=args.link, duration=args.duration, n_agents=n)
+        request = {"op": "apply", "fault": fault.to_dict()}
+    keys = Keys(run.run_id)
+    with open_session(TransportOptions(connect=(run.manifest["endpoint"],))) as session:
+        replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
+    answers = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+    if not answers:
+        print(f"swarm fault: error: no acknowledgement from run {run.run_id} within {args.timeout:g} s", file=sys.stderr)
+        return 1
+    answer = answers[0]
+    if not answer.get("ok"):
+        print(f"swarm fault: error: {answer.get('error')}", file=sys.stderr)
+        return 1
+    if request["op"] == "apply":
+        print(f"{answer['id']} applied at t={answer['t']:.3f} s: {answer['applied']}")
+    elif request["op"] == "clear":
+        print(f"cleared: {', '.join(answer['cleared']) or 'nothing'}")
+    else:
+        for f in answer["active"]:
+            print(f"{f['id']}  since t={f['applied_at']:.3f} s  {json.dumps({k: v for k, v in f.items() if k not in ('id', 'applied_at')})}")
+        if not answer["active"]:
+            print("no active faults")
+    return 0
+
+
+def _run_path(text: str) -> Path:
+    path = Path(text)
+    if path.exists() or path.is_absolute() or "/" in text:
+        return path
+    return rundir.DEFAULT_BASE / text
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from swarm.data import export_csv, load_run
 
@@ -170,4 +258,4 @@ def cmd_run(args: argparse.Namespace) -> int:
     return launcher.cmd_run(args)
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run}
+COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault}

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 class SimClock:
     epoch: float
     scale: float = 1.0
+    offset: float = 0.0  # sim seconds this clock runs ahead (a clock-skew fault)
     wall: Callable[[], float] = field(default=time.time, repr=False)
     sleep: Callable[[float], None] = field(default=time.sleep, repr=False)
 
@@ -31,10 +32,10 @@ class SimClock:
 
     def now(self) -> float:
         """Current simulated time in seconds (negative before the epoch)."""
-        return (self.wall() - self.epoch) * self.scale
+        return (self.wall() - self.epoch) * self.scale + self.offset
 
     def wall_at(self, t: float) -> float:
-        return self.epoch + t / self.scale
+        return self.epoch + (t - self.offset) / self.scale
 
     def sleep_until(self, t: float) -> float:
         """Sleep until simulated time ``t``; return how late we woke, in sim seconds."""

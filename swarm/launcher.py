@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import json
 import logging
+import queue
 import signal
 import sys
 import threading
@@ -29,8 +30,10 @@ import numpy as np
 import psutil
 import zenoh
 
+from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
+from swarm.fault_control import FaultControl
 from swarm.logfile import JsonlWriter
 from swarm.procs import Child, describe_status, stop_all
 from swarm.scenario import Scenario, load
@@ -87,6 +90,9 @@ class Launcher:
         self.events = JsonlWriter(run.role_log("launcher"))
         self.live = LiveStatus(scenario)
         self._lock = threading.Lock()
+        self.fault_requests: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
+        self.fault_control: FaultControl | None = None
+        self.clock: tuple[float, float] | None = None  # (epoch, scale) once started
 
     # -- the whole run -------------------------------------------------------
     def run(self) -> int:
@@ -127,8 +133,14 @@ class Launcher:
             session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
             session.declare_subscriber(self.keys.pose_out_all, self.live.on_pose),
             session.declare_subscriber(self.keys.target_out, self.live.on_target),
-            session.declare_subscriber(f"{self.keys.prefix}/status/world", self.live.on_world),
+            session.declare_subscriber(self.keys.status_world, self.live.on_world),
+            # `swarm fault` asks here; answered from the run loop, which owns the processes.
+            session.declare_queryable(self.keys.fault, self.fault_requests.put),
         ]
+        self.fault_control = FaultControl(
+            session, self.keys, self.sc.n, self, now=self.sim_now, event=self._event,
+            timeline=F.timeline(self.sc.raw.get("faults"), self.sc.n),
+        )
 
     def _spawn(self, endpoint: str) -> None:
         base = ["--run-dir", str(self.run_dir.path), "--connect", endpoint]
@@ -175,6 +187,7 @@ class Launcher:
         self.control.put(start)
         self._event("start", epoch=epoch, scale=scale)
         self.run_dir.update(epoch=epoch, scale=scale)
+        self.clock = (epoch, scale)
         end_wall = epoch + (self.sc.duration + 1.0) / scale  # the world lingers 0.5 s for in-flight copies
         last_print = 0.0
         status = "finished"
@@ -184,7 +197,10 @@ class Launcher:
             for c in self.children:
                 code = c.poll()
                 # Exiting 0 once the duration is over is the normal end; anything else is a death.
-                if code is not None and not c.died_early and (code != 0 or sim_now < self.sc.duration - 0.1):
+                if (
+                    code is not None and not c.died_early and not c.killed_by
+                    and (code != 0 or sim_now < self.sc.duration - 0.1)
+                ):
                     c.died_early = True
                     self._event("died", name=c.name, status=describe_status(c.poll()))
                     log.error("%s %s during the run (output: %s)", c.name, describe_status(c.poll()), c.output)
@@ -193,6 +209,7 @@ class Launcher:
                 break
             if all(c.poll() is not None for c in self.children) or now >= end_wall:
                 break
+            self._serve_faults()
             if self.show_status and now - last_print >= (0.25 if sys.stderr.isatty() else 2.0):
                 self._print_status((now - epoch) * scale)
                 last_print = now
@@ -201,12 +218,75 @@ class Launcher:
             self._print_status(min(self.sc.duration, (time.time() - epoch) * scale), final=True)
         return status
 
+    def _serve_faults(self) -> None:
+        assert self.fault_control is not None
+        while True:
+            try:
+                query = self.fault_requests.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                request = json.loads(query.payload.to_bytes() if query.payload is not None else b"")
+                if not isinstance(request, dict):
+                    raise ValueError("expected a JSON object")
+                reply = self.fault_control.handle(request)
+            except ValueError as exc:
+                reply = {"ok": False, "error": f"unreadable fault request: {exc}"}
+            query.reply(self.keys.fault, json.dumps(reply).encode())
+        self.fault_control.tick()
+
+    def sim_now(self) -> float:
+        if self.clock is None:
+            return -1.0
+        epoch, scale = self.clock
+        return (time.time() - epoch) * scale
+
+    # -- process faults (FaultControl's Processes) ----------------------------
+    def _agent_child(self, agent: int) -> Child:
+        return [c for c in self.children if c.role == "agent" and c.ident == agent][-1]
+
+    def running_agents(self) -> list[int]:
+        return sorted({int(c.ident) for c in self.children if c.role == "agent" and c.poll() is None})
+
+    def kill(self, agent: int, fault_id: str) -> None:
+        child = self._agent_child(agent)
+        if child.poll() is not None:
+            raise F.FaultError(f"agent {agent} is not running ({describe_status(child.poll())})")
+        child.killed_by = fault_id
+        child.signal_group(signal.SIGKILL)
+        child.wait(2.0)
+        self.run_dir.update(processes=[c.manifest_entry() for c in self.children])
+
+    def pause(self, agent: int) -> None:
+        child = self._agent_child(agent)
+        if child.poll() is not None:
+            raise F.FaultError(f"agent {agent} is not running ({describe_status(child.poll())})")
+        child.signal_group(signal.SIGSTOP)
+
+    def resume(self, agent: int) -> None:
+        self._agent_child(agent).signal_group(signal.SIGCONT)
+
+    def restart(self, agent: int) -> None:
+        old = self._agent_child(agent)
+        if old.poll() is None:
+            raise F.FaultError(f"agent {agent} is running: kill it first (swarm fault RUN kill {agent})")
+        restarts = sum(1 for c in self.children if c.role == "agent" and c.ident == agent)
+        name = f"agent-{agent}.r{restarts}"
+        args = [*old.args, "--resume"] if "--resume" not in old.args else list(old.args)
+        child = Child(name, "agent", agent, args, self.run_dir.logs / f"{name}.out")
+        child.start()
+        self.children.append(child)
+        self._event("spawn", name=name, pid=child.pid, restart=True)
+        self.run_dir.update(processes=[c.manifest_entry() for c in self.children])
+
     def _stop_children(self, session: zenoh.Session) -> None:
+        if self.fault_control is not None:
+            self.fault_control.release()
         self.control.put(M.encode(M.StopMsg(src="launcher", seq=1, t=0.0)))
         stop_all(self.children, grace=5.0)
 
     def _finish(self, status: str) -> None:
-        died = [c.name for c in self.children if c.died_early or (c.poll() not in (0, None))]
+        died = [c.name for c in self.children if not c.killed_by and (c.died_early or c.poll() not in (0, None))]
         self.run_dir.update(
             status=status if not died else f"{status}; failed: {', '.join(died)}",
             finished=time.time(),
@@ -220,7 +300,7 @@ class Launcher:
             if entity is not None:
                 _quietly(entity.undeclare)
         for c in self.children:
-            if c.died_early or c.poll() not in (0, None):
+            if not c.killed_by and (c.died_early or c.poll() not in (0, None)):
                 print(f"swarm run: {c.name} (pid {c.pid}) {describe_status(c.poll())}; see {c.output}", file=sys.stderr)
 
     def _exit_code(self, status: str) -> int:
@@ -228,7 +308,7 @@ class Launcher:
             return 130
         if status.startswith("stopped by SIGTERM"):
             return 143
-        failed = any(c.died_early or c.poll() not in (0, None) for c in self.children)
+        failed = any(not c.killed_by and (c.died_early or c.poll() not in (0, None)) for c in self.children)
         return 1 if failed or status != "finished" else 0
 
     # -- callbacks -----------------------------------------------------------

@@ -20,6 +20,7 @@ full), and never stops the process.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -36,6 +37,7 @@ import zenoh
 
 from swarm import messages as M
 from swarm.clock import SimClock
+from swarm.faults import FaultError
 from swarm.logfile import JsonlWriter
 from swarm.rundir import RunDir, open_existing
 from swarm.scenario import Scenario, load
@@ -51,6 +53,11 @@ def node_parser(prog: str, description: str, *, with_id: bool) -> argparse.Argum
     parser.add_argument("--run-dir", type=Path, required=True, help="the run directory made by the launcher")
     if with_id:
         parser.add_argument("--id", type=int, required=True, help="agent id, 1..n")
+        parser.add_argument(
+            "--resume", action="store_true",
+            help="rejoin a running swarm (a restart): take the epoch from the manifest and the position "
+            "from this agent's last recorded tick",
+        )
     add_transport_args(parser)
     return parser
 
@@ -58,7 +65,9 @@ def node_parser(prog: str, description: str, *, with_id: bool) -> argparse.Argum
 class Node:
     """One emulator process's runtime: session, log, start/stop, clock."""
 
-    def __init__(self, role: str, ident: int | str, run_dir: Path, opts: TransportOptions) -> None:
+    def __init__(
+        self, role: str, ident: int | str, run_dir: Path, opts: TransportOptions, *, resume: bool = False
+    ) -> None:
         self.role = role
         self.ident = ident
         self.run: RunDir = open_existing(run_dir)
@@ -75,6 +84,13 @@ class Node:
         self.malformed: Counter[str] = Counter()
         self.session: zenoh.Session | None = None
         self._undeclare: list[Any] = []
+        if resume:
+            # A restarted process joins the running clock instead of waiting for a start message.
+            epoch, scale = self.run.manifest.get("epoch"), self.run.manifest.get("scale")
+            if not isinstance(epoch, (int, float)) or not isinstance(scale, (int, float)):
+                raise SystemExit(f"{self.name}: --resume needs a running swarm (no epoch in {run_dir}/manifest.json)")
+            self.clock = SimClock(float(epoch), float(scale), sleep=self.stopping.wait)  # type: ignore[arg-type]
+            self.started.set()
 
     # -- logging -----------------------------------------------------------
     def write(self, record: dict[str, Any]) -> None:
@@ -132,6 +148,27 @@ class Node:
             self.event("malformed", key=key, reason=reason)
         if total == 1 or total % 1000 == 0:
             log.warning("%s: dropped malformed message on %s: %s (%d so far)", self.name, key, reason, total)
+
+    def serve_faults(self, name: str, handler: Callable[[dict[str, Any]], dict[str, Any]]) -> None:
+        """Answer the launcher's fault requests on ``<prefix>/fault/<name>`` (JSON in, JSON out)."""
+        assert self.session is not None
+        key = self.keys.fault_node(name)
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                raw = query.payload.to_bytes() if query.payload is not None else b""
+                request = json.loads(raw)
+                if not isinstance(request, dict):
+                    raise FaultError("a fault request is a JSON object")
+                reply = handler(request)
+            except (ValueError, FaultError) as exc:  # JSONDecodeError is a ValueError
+                reply = {"ok": False, "error": str(exc)}
+            except Exception as exc:  # never let a bad request kill the process
+                log.exception("%s: fault request failed", self.name)
+                reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            query.reply(key, json.dumps(reply).encode())
+
+        self._undeclare.append(self.session.declare_queryable(key, on_query))
 
     def publisher(self, key: str) -> zenoh.Publisher:
         assert self.session is not None
@@ -200,27 +237,34 @@ class Node:
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.stop(f"signal {signal.Signals(signum).name}")
 
-    def run_periodic(self, rate: float, step: Callable[[float, int, float], None], *, until: float) -> None:
-        """Call ``step(now, k, late)`` at simulated times k / rate until ``until``.
+    def run_periodic(
+        self, rate: Callable[[], float], step: Callable[[float, int, float], None], *, until: float
+    ) -> None:
+        """Call ``step(now, k, late)`` at ``rate()`` Hz of simulated time until ``until``.
 
-        A tick that comes due while the previous one is still running (or the
+        ``k`` counts ticks from ``now * rate`` at the start, so a restarted
+        process continues the sequence numbers of the one it replaces.  A
+        tick that comes due while the previous one is still running (or the
         process was paused) runs at once, and the ticks missed meanwhile are
-        skipped, not replayed in a burst.
+        skipped, not replayed in a burst.  ``rate`` is read every tick: a
+        slow-down fault changes it.
         """
         assert self.clock is not None
-        dt = 1.0 / rate
-        k = max(0, math.ceil(self.clock.now() / dt - 1e-9))
+        clock = self.clock
+        dt = 1.0 / rate()
+        k = max(0, math.ceil(clock.now() / dt - 1e-9))
+        t_next = k * dt
         while not self.stopping.is_set():
-            t_k = k * dt
-            if t_k > until + 1e-9:
+            if t_next > until + 1e-9:
                 self.stop("duration reached")
                 break
-            self.clock.sleep_until(t_k)
+            clock.sleep_until(t_next)
             if self.stopping.is_set():
                 break
-            now = self.clock.now()
-            step(now, k, now - t_k)
+            now = clock.now()
+            step(now, k, now - t_next)
+            k += 1
+            dt = 1.0 / rate()
+            behind = clock.now() - t_next
             # Skip the ticks whose time has already passed rather than replaying them.
-            k = max(k + 1, math.floor(self.clock.now() / dt + 1e-9) + 1 if now - t_k > dt else k + 1)
-
-
+            t_next += dt * max(1, math.ceil(behind / dt - 1e-9)) if behind > dt else dt

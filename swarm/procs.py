@@ -42,6 +42,7 @@ class Child:
     started: float | None = None
     stopped: float | None = None
     died_early: bool = False  # exited before the launcher asked it to stop
+    killed_by: str = ""  # id of the kill fault that ended it on purpose
     _out: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -99,6 +100,7 @@ class Child:
             "exit_code": code,
             "status": describe_status(code),
             "died_early": self.died_early,
+            "killed_by_fault": self.killed_by or None,
             "output": str(self.output.name),
         }
 

@@ -216,7 +216,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
                 raise ScenarioError(f"field {key!r}: expected a string, got {value!r}")
             resolved[key] = value
         elif key == "faults":
-            resolved[key] = value  # validated by swarm.faults once that lands
+            resolved[key] = value  # validated below, once the number of agents is known
         elif key not in SCHEMA:
             raise ScenarioError(f"unknown section [{key}]{_suggest(key, '')}")
         elif not isinstance(value, dict):
@@ -254,6 +254,12 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
         )
     _check_network(resolved["network"])
     positions = _initial_positions(resolved, law)
+    from swarm.faults import FaultError, timeline
+
+    try:
+        timeline(resolved.get("faults"), len(positions))
+    except FaultError as exc:
+        raise ScenarioError(str(exc)) from None
     resolved["agents"]["positions"] = positions.tolist()
     resolved["agents"]["count"] = len(positions)
     scenario = Scenario(

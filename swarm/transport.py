@@ -181,8 +181,17 @@ class Keys:
 
     @property
     def fault(self) -> str:
-        """The world's fault-injection queryable."""
+        """The launcher's fault-injection queryable (``swarm fault`` asks here)."""
         return f"{self.prefix}/fault"
+
+    def fault_node(self, name: str) -> str:
+        """Where the launcher hands a fault to its owner: ``world`` or ``agent/<i>``."""
+        return f"{self.prefix}/fault/{name}"
+
+    @property
+    def status_world(self) -> str:
+        """The world's periodic counters, for the launcher's status line."""
+        return f"{self.prefix}/status/world"
 
     def agent_of(self, key: str | zenoh.KeyExpr, channel: str | None = "phi") -> int | None:
         """Agent id in ``<prefix>/agent/<i>/<channel>``, or None.

@@ -37,6 +37,6 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> None:
         publish(0.0, 0)
         rate = float(node.scenario.raw["target"]["rate"])
-        node.run_periodic(rate, lambda now, k, late: publish(now, k + 1), until=node.scenario.duration)
+        node.run_periodic(lambda: rate, lambda now, k, late: publish(now, k + 1), until=node.scenario.duration)
 
     return node.serve(body, setup=setup)

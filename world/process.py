@@ -30,10 +30,12 @@ from typing import Any
 
 import numpy as np
 
+from swarm import faults as F
 from swarm import messages as M
 from swarm.node import Node, node_parser
 from swarm.scenario import link_fields
 from swarm.transport import options_from_args
+from world.faults import NetworkFaults
 from world.link import LinkModel, LinkParams
 from world.relay import Delivery, Record, Relay
 
@@ -46,10 +48,6 @@ def main(argv: list[str] | None = None) -> int:
     args = node_parser("python -m world", "The world: relays messages by range with delay and loss.", with_id=False).parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="world: %(levelname)s: %(message)s", stream=sys.stderr)
     return World(Node("world", "world", args.run_dir, options_from_args(args))).serve()
-
-
-def status_key(prefix: str) -> str:
-    return f"{prefix}/status/world"
 
 
 def link_model_for(network: dict[str, Any]) -> LinkModel:
@@ -66,6 +64,7 @@ class World:
         # The world knows the true initial poses: the target's first state reaches every agent.
         for i, p in enumerate(sc.positions, 1):
             self.relay.update_pose(i, p, -1.0)
+        self.faults = NetworkFaults(self.relay, sc.comm_range)
         self.lock = threading.Condition()
         self.meta: dict[tuple[str, Any, int, int], tuple[float, float]] = {}  # copy -> (t_sent, distance)
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
@@ -78,11 +77,32 @@ class World:
         node, keys, n = self.node, self.node.keys, self.node.scenario.n
         self.out = {("phi", j): node.publisher(keys.phi_in(j)) for j in range(1, n + 1)}
         self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
-        self.status_pub = node.publisher(status_key(keys.prefix))
+        self.status_pub = node.publisher(keys.status_world)
         agent_of_pose = lambda key: keys.agent_of(key, "pose")  # noqa: E731
         node.subscribe(keys.pose_out_all, "pose", self._on_pose, src_from_key=agent_of_pose)
         node.subscribe(keys.phi_out_all, "phi", self._on_phi, src_from_key=lambda key: keys.agent_of(key, "phi"))
         node.subscribe(keys.target_out, "target", self._on_target)
+        node.serve_faults("world", self._on_fault)
+
+    # -- faults (the launcher's requests) ------------------------------------
+    def _on_fault(self, request: dict[str, Any]) -> dict[str, Any]:
+        """Apply or clear a network fault; the reply is the launcher's acknowledgement."""
+        with self.lock:
+            now = self.node.now()
+            if request.get("op") == "clear":
+                fault = self.faults.clear(str(request.get("id")))
+                self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="requested")
+            else:
+                fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
+                self.faults.apply(fault, now)
+                self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
+            self.lock.notify()
+            return {"ok": True, "t": now, "applied": fault.describe()}
+
+    def _clear_due(self, now: float) -> None:
+        for ident in self.faults.due(now):
+            fault = self.faults.clear(ident)
+            self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="duration over")
 
     # -- inputs (Zenoh callback threads) -----------------------------------
     def _on_pose(self, msg: M.PoseMsg, key: str) -> None:
@@ -172,12 +192,13 @@ class World:
                 if now > until:
                     self.node.stop("duration reached")
                     break
+                self._clear_due(now)
                 self._publish_due(now)
                 if time.monotonic() >= next_status:
                     self._publish_status(now)
                     next_status = time.monotonic() + STATUS_PERIOD
-                nxt = self.relay.next_time()
-                wait = STATUS_PERIOD if nxt is None else (clock.wall_at(nxt) - clock.wall())
+                times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
+                wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
                 self.lock.wait(min(max(wait, 0.0), STATUS_PERIOD))
             for d in self.relay.in_flight():
                 self.node.write(self._copy_record(d, "in_flight"))

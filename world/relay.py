@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal, TypeAlias
 
@@ -119,6 +119,9 @@ class Relay:
         # equal times in insertion order, hence FIFO per link.
         self._heap: list[tuple[float, int, Delivery]] = []
         self._counter = 0
+        # Faults that cut links outright (partitions, target blackout): blocked(src, dst)
+        # returns the drop reason, or None to let the copy through to the link model.
+        self.blocked: Callable[[Node, int], str | None] | None = None
 
     # -- state ---------------------------------------------------------------
 
@@ -154,7 +157,8 @@ class Relay:
         self, kind: Kind, src: Node, dst: int, seq: int, send_time: float,
         distance: float, payload: bytes, records: list[Record],
     ) -> None:
-        fate = self.link_model.transmit(src, dst, distance, send_time)
+        cut = self.blocked(src, dst) if self.blocked is not None else None
+        fate = cut if cut is not None else self.link_model.transmit(src, dst, distance, send_time)
         if isinstance(fate, str):
             records.append(Record(kind, src, dst, seq, send_time, "dropped", distance, reason=fate))
             return
