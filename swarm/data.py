@@ -10,6 +10,7 @@ common grid).
 from __future__ import annotations
 
 import csv
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,9 +82,12 @@ def load_run(path: str | Path) -> RunData:
     run = open_existing(Path(path))
     scenario = tomllib.loads((run.path / "scenario.toml").read_text(encoding="utf-8"))
     agents = {}
+    events: list[dict[str, Any]] = []
     for log in sorted(run.logs.glob("agent-*.jsonl")):
         ident = int(log.stem.split("-", 1)[1])
-        agents[ident] = _agent_track(ident, [r for r in iter_jsonl(log) if r.get("kind") == "tick"])
+        records = list(iter_jsonl(log))
+        agents[ident] = _agent_track(ident, [r for r in records if r.get("kind") == "tick"])
+        events.extend(r for r in records if r.get("kind") == "event")
     target_records = [r for r in _maybe(run.role_log("target")) if r.get("kind") == "state"]
     target = TargetTrack(
         t=np.array([r["t"] for r in target_records], dtype=float),
@@ -91,7 +95,8 @@ def load_run(path: str | Path) -> RunData:
         v=np.array([r["v"] for r in target_records], dtype=float).reshape(-1, 3),
     )
     messages = [r for r in _maybe(run.role_log("world")) if r.get("kind") == "msg"]
-    events = [r for role in ("launcher", "world") for r in _maybe(run.role_log(role)) if r.get("kind") == "event"]
+    events.extend(r for role in ("launcher", "world") for r in _maybe(run.role_log(role)) if r.get("kind") == "event")
+    events.sort(key=lambda e: e["t"] if isinstance(e.get("t"), (int, float)) else -1.0)
     return RunData(run.path, run.manifest, scenario, agents, target, messages, events)
 
 
@@ -140,7 +145,7 @@ def export_csv(data: RunData, out_dir: Path) -> list[Path]:
             w.writerow([repr(float(t)), "target", *(repr(float(v)) for v in p)])
     written.append(traj)
     if data.messages:
-        columns = ["src", "dst", "seq", "t_sent", "outcome", "reason", "t_delivered", "latency", "distance"]
+        columns = ["type", "src", "dst", "seq", "t_sent", "outcome", "reason", "delay", "t_delivered", "latency", "distance"]
         msgs = out_dir / "messages.csv"
         with msgs.open("w", newline="", encoding="utf-8") as f:
             w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
@@ -148,12 +153,29 @@ def export_csv(data: RunData, out_dir: Path) -> list[Path]:
             w.writerows(data.messages)
         written.append(msgs)
     if data.events:
-        columns = ["t", "source", "event", "target", "params"]
+        columns = ["t", "source", "event", "id", "kind", "scope", "params"]
         ev = out_dir / "events.csv"
         with ev.open("w", newline="", encoding="utf-8") as f:
             w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
             w.writeheader()
             for e in data.events:
-                w.writerow({**e, "params": e.get("params", "")})
+                w.writerow(_event_row(e))
         written.append(ev)
     return written
+
+
+def _event_row(e: dict[str, Any]) -> dict[str, Any]:
+    """One events.csv row: faults get their kind, scope and parameters in columns."""
+    fault = e.get("fault") if isinstance(e.get("fault"), dict) else None
+    skip = {"kind", "t", "source", "event", "id", "fault", "t_wall"}
+    if fault is not None:
+        scope = (
+            f"link {fault['link'][0]}->{fault['link'][1]}" if fault.get("link")
+            else f"agent {fault['agent']}" if fault.get("agent") is not None else "all"
+        )
+        params = {k: v for k, v in fault.items() if k not in ("kind", "agent", "link", "id")}
+        return {"t": e.get("t"), "source": e.get("source"), "event": e.get("event"), "id": e.get("id", ""),
+                "kind": fault.get("kind"), "scope": scope, "params": json.dumps(params)}
+    params = {k: v for k, v in e.items() if k not in skip}
+    return {"t": e.get("t"), "source": e.get("source"), "event": e.get("event"), "id": e.get("id", ""),
+            "kind": "", "scope": "", "params": json.dumps(params)}

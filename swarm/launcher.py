@@ -324,7 +324,8 @@ class Launcher:
         self.stop_requested = signal.Signals(signum).name
 
     def _event(self, what: str, **fields: Any) -> None:
-        self.events.write({"kind": "event", "t_wall": time.time(), "source": "launcher", "event": what, **fields})
+        t = self.sim_now() if self.clock is not None else None
+        self.events.write({"kind": "event", "t": t, "t_wall": time.time(), "source": "launcher", "event": what, **fields})
         self.events.flush()
 
     def _print_status(self, t: float, final: bool = False) -> None:
