@@ -192,7 +192,7 @@ class Node:
                 self.session = session
                 self.subscribe(self.keys.control, ("start", "stop"), self._on_control)
                 self._undeclare.append(
-                    session.liveliness().declare_subscriber(self.keys.alive("launcher", 0), self._on_launcher)
+                    session.liveliness().declare_subscriber(self.keys.alive("launcher", 0), self._on_launcher, history=True)
                 )
                 setup()
                 self._undeclare.append(session.liveliness().declare_token(self.keys.alive(self.role, self.ident)))
