@@ -1,0 +1,168 @@
+"""Malformed messages injected into a live run: counted, logged, and harmless.
+
+A test client joins the run's router (the endpoint is in ``manifest.json``
+once the run is ready) and, while the agents tick, publishes bad payloads on
+every key a process of the run reads: the world's inputs (agents' phi and
+pose, the target's state), the agents' inputs (delivered phi and target) and
+the launcher's control key.  The run must finish normally, and each receiver
+must have dropped, counted and logged every one of them with a reason that
+names the problem.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from harness import ProcessSpawner, wait_for
+
+from swarm import messages as M
+from swarm.transport import Keys, TransportOptions, open_session
+
+pytestmark = pytest.mark.e2e
+
+DURATION = 5.0
+DT = 1.0 / 50.0
+
+
+def pack(**fields: Any) -> bytes:
+    return msgpack.packb(fields, use_bin_type=True)  # type: ignore[no-any-return]
+
+
+def phi(src: Any = 1, **changes: Any) -> bytes:
+    fields = {"v": 1, "kind": "phi", "src": src, "seq": 1, "t": 0.5, "phi": [0.0, 1.0, 0.0]}
+    return pack(**{**fields, **changes})
+
+
+def pose(src: Any = 1, **changes: Any) -> bytes:
+    fields = {"v": 1, "kind": "pose", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0]}
+    return pack(**{**fields, **changes})
+
+
+def target(**changes: Any) -> bytes:
+    fields = {"v": 1, "kind": "target", "src": "target", "seq": 1, "t": 0.5, "p": [0.0, 0.0, 0.0],
+              "vel": [2.0, 0.0, 0.0]}
+    return pack(**{**fields, **changes})
+
+
+RANDOM = np.random.default_rng(7).bytes(48)
+OVERSIZED = pack(v=1, kind="phi", src=1, seq=1, t=0.5, phi=[0.0, 1.0, 0.0], pad="x" * 2000)
+
+
+def world_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
+    """(key, payload, what the reason must say) for the world's subscriptions."""
+    return [
+        (k.phi_out(1), b"\xc1" + RANDOM, "not one msgpack object"),
+        (k.phi_out(1), pack(v=1, kind="phi", src=1, seq="one", t=0.5, phi=[0.0, 1.0, 0.0]), "'seq'"),
+        (k.phi_out(1), phi(v=2), "schema version"),
+        (k.phi_out(1), phi(phi=[math.nan, 1.0, 0.0]), "finite"),
+        (k.phi_out(1), phi(src=2), "from the key expression"),  # agent 2's id on agent 1's key
+        (k.phi_out(1), OVERSIZED, "over the limit"),
+        (k.pose_out(2), pose(src=2, p=[0.0, math.inf, 0.0]), "finite"),
+        (k.pose_out(2), pose(src=2, t="now"), "'t'"),
+        (k.pose_out(2), b"[1, 2, 3]", "msgpack"),
+        (k.target_out, target(vel=[2.0, 0.0]), "'vel'"),
+        (k.target_out, target(t=math.inf), "finite"),
+        (k.target_out, msgpack.packb([1, 2, 3]), "expected a msgpack map"),
+        (k.target_out, phi(), "kind"),  # a valid message of the wrong kind
+    ]
+
+
+def agent_inputs(k: Keys, j: int) -> list[tuple[str, bytes, str]]:
+    return [
+        (k.phi_in(j), RANDOM[::-1] + b"\xc1", "msgpack"),
+        (k.phi_in(j), phi(src=3 if j != 3 else 2, phi="north"), "'phi'"),
+        (k.phi_in(j), phi(src=0), "'src'"),
+        (k.phi_in(j), phi(v="1"), "schema version"),
+        (k.phi_in(j), phi(extra=True), "unexpected"),
+        (k.target_in(j), target(p=[math.nan, 0.0, 0.0]), "finite"),
+        (k.target_in(j), target(v=0), "schema version"),
+        (k.target_in(j), OVERSIZED, "over the limit"),
+    ]
+
+
+def control_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
+    start = {"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.0, "scale": -1.0}
+    return [
+        (k.control, b"", "msgpack"),
+        (k.control, pack(**start), "'scale'"),
+        (k.control, phi(), "kind"),
+    ]
+
+
+def records(log: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+
+
+def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
+    processes: ProcessSpawner, tmp_path: Path
+) -> None:
+    out = tmp_path / "run"
+    launcher = processes(
+        [sys.executable, "-m", "swarm", "run", "quick", "--out", str(out),
+         "--set", f"time.duration={DURATION}", "--set", "time.scale=1"],
+        name="swarm-run",
+    )
+    manifest_path = out / "manifest.json"
+
+    def ticking() -> bool:
+        log = out / "logs" / "agent-1.jsonl"
+        return log.exists() and log.read_text().count('"kind":"tick"') >= 10
+
+    wait_for(ticking, 30, what="agent-1 ticking", watch=[launcher])
+    manifest = json.loads(manifest_path.read_text())
+    keys = Keys(manifest["run_id"])
+
+    to_world = world_inputs(keys)
+    to_agent = {j: agent_inputs(keys, j) for j in (1, 2, 3)}
+    to_all = control_inputs(keys)
+    with open_session(TransportOptions(mode="client", connect=(manifest["endpoint"],))) as session:
+        for key, payload, _ in [*to_world, *(m for j in to_agent for m in to_agent[j]), *to_all]:
+            session.put(key, payload)
+
+    assert launcher.wait(60) == 0, launcher.output()
+
+    logs = out / "logs"
+    expected = {"world": to_world + to_all, **{f"agent-{j}": to_agent[j] + to_all for j in (1, 2, 3)}}
+    for name, sent in expected.items():
+        recs = records(logs / f"{name}.jsonl")
+        malformed = [r for r in recs if r.get("event") == "malformed"]
+        # Every bad payload was refused with a reason naming the problem; per key in send order
+        # (Zenoh keeps the order on one key, not across keys).
+        for key in {key for key, _, _ in sent}:
+            got = [m["reason"] for m in malformed if m["key"] == key]
+            wanted = [says for k, _, says in sent if k == key]
+            assert len(got) == len(wanted), (name, key, got)
+            for reason, says in zip(got, wanted):
+                assert says in reason, (name, key, reason, says)
+        assert len(malformed) == len(sent), name
+        (stop,) = [r for r in recs if r.get("event") == "stop"]
+        assert stop["reason"] == "duration reached", name
+        assert stop["malformed"] == dict(Counter(m["reason"].split(":")[0] for m in malformed)), name
+        assert sum(stop["malformed"].values()) == len(sent)
+
+    # The target heard only the control key's garbage; nobody stopped early or crashed.
+    target_stop = [r for r in records(logs / "target.jsonl") if r.get("event") == "stop"]
+    assert sum(target_stop[0]["malformed"].values()) == len(to_all)
+    for j in (1, 2, 3):
+        ticks = [r for r in records(logs / f"agent-{j}.jsonl") if r.get("kind") == "tick"]
+        assert ticks[-1]["t"] >= DURATION - DT
+        assert ticks[-1]["target_age"] < 0.1  # good target states still arrive after the injection
+        assert all(math.isfinite(x) for t in ticks for x in t["p"])
+    assert json.loads(manifest_path.read_text())["status"] == "finished"
+    # None of the bad phi messages reached the relay: everything the world relayed is a real agent's.
+    sent_by_world = [r for r in records(logs / "world.jsonl") if r.get("kind") == "sent"]
+    assert sent_by_world and all(r["t_sent"] != 0.5 or r["seq"] != 1 for r in sent_by_world)
+
+
+def test_the_payload_builders_make_valid_messages_when_left_alone() -> None:
+    assert M.decode(phi(), expect_kind="phi").src == 1
+    assert M.decode(pose(), expect_kind="pose").p == (0.0, 1.0, 0.0)
+    assert M.decode(target(), expect_kind="target").v == (2.0, 0.0, 0.0)
