@@ -35,6 +35,8 @@ FUNCTIONS: dict[str, Callable[..., Any]] = {
     # step(x) = 1 for x >= 0 else 0: switches a term on at a time, e.g. step(t - 10).
     "step": lambda x: np.where(np.asarray(x) >= 0, 1.0, 0.0),
 }
+# Number of arguments each function takes (checked when the text is compiled).
+ARITY = {name: 2 if name in ("min", "max") else 1 for name in FUNCTIONS}
 CONSTANTS = {"pi": math.pi, "e": math.e}
 _BINARY = {
     ast.Add: operator.add,
@@ -67,14 +69,24 @@ class Expression:
         except SyntaxError as exc:
             raise ExpressionError(f"{where}: {self.text!r} is not a valid expression ({exc.msg})") from None
         self._fn = self._compile(tree.body)
-        with np.errstate(all="ignore"):
-            probe = self._fn(np.array([0.0, 1.0]))
+        try:
+            with np.errstate(all="ignore"):
+                probe = self._fn(np.array([0.0, 1.0]))
+        except (ArithmeticError, TypeError, ValueError) as exc:  # e.g. 9**9**9, 1/0 on constants
+            raise ExpressionError(f"{where}: {self.text!r} cannot be evaluated ({exc})") from None
         if np.shape(probe) not in ((), (2,)):
             raise ExpressionError(f"{where}: {self.text!r} does not give one number per time")
 
     def __call__(self, t: Any) -> Any:
+        if isinstance(t, float) or not np.ndim(t):
+            try:
+                return float(self._fn(t))
+            except (ArithmeticError, TypeError, ValueError) as exc:  # 1/t at t = 0, (t - 5)**0.5 at t < 5
+                raise ExpressionError(f"{self.where}: {self.text!r} cannot be evaluated at t = {t} ({exc})") from None
         value = self._fn(t)
-        return np.broadcast_to(value, np.shape(t)).astype(float) if np.ndim(t) else float(value)
+        if isinstance(value, np.ndarray) and value.shape == np.shape(t):
+            return np.array(value, dtype=float)  # a copy: "t" alone must not hand back the caller's array
+        return np.broadcast_to(value, np.shape(t)).astype(float)
 
     def __repr__(self) -> str:
         return f"Expression({self.text!r})"
@@ -106,8 +118,8 @@ class Expression:
                 raise self._error("keyword arguments are not allowed")
             fn = FUNCTIONS[node.func.id]
             args = [self._compile(a) for a in node.args]
-            if not args:
-                raise self._error(f"{node.func.id}() needs an argument")
+            if len(args) != ARITY[node.func.id]:
+                raise self._error(f"{node.func.id}() takes {ARITY[node.func.id]} argument(s), got {len(args)}")
             return lambda t: fn(*(a(t) for a in args))
         raise self._error(f"{type(node).__name__} ({ast.unparse(node)!r}) is not allowed")
 
@@ -124,9 +136,18 @@ class VectorExpression:
         self.parts = [Expression(v, f"{where}[{k}]") for k, v in enumerate(items)]
         self.texts = [p.text for p in self.parts]
         self.constant = all(_is_number(p.text) for p in self.parts)
+        self._value = np.array([float(p.text) for p in self.parts]) if self.constant else None
 
     def __call__(self, t: Any) -> np.ndarray:
-        return np.stack([p(t) for p in self.parts], axis=-1)
+        scalar = isinstance(t, float) or not np.ndim(t)
+        if self._value is not None:
+            return self._value.copy() if scalar else np.tile(self._value, (*np.shape(t), 1))
+        if scalar:
+            return np.array([p(t) for p in self.parts])
+        out = np.empty((*np.shape(t), 3))
+        for k, part in enumerate(self.parts):
+            out[..., k] = part._fn(t)  # broadcasts a constant part
+        return out
 
 
 def _is_number(text: str) -> bool:

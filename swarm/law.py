@@ -133,6 +133,8 @@ class LawParams:
     u_max: float | None = None
     axis_eps: float = 1e-9
     _axis_fallback: Array = field(init=False, repr=False, compare=False)
+    _alpha: Array = field(init=False, repr=False, compare=False)
+    _cross_t: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a = np.asarray(self.alpha, dtype=float)
@@ -151,10 +153,14 @@ class LawParams:
         if self.u_max is not None and not (np.isfinite(self.u_max) and self.u_max > 0):
             raise LawInputError(f"law.u_max must be a positive number or off, got {self.u_max}")
         object.__setattr__(self, "_axis_fallback", _orthogonal_unit(a))
+        object.__setattr__(self, "_alpha", a)
+        # alpha x v = Omega(alpha) v; rows of phi times Omega^T give alpha x phi_i (hot path: no np.cross).
+        omega = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        object.__setattr__(self, "_cross_t", omega.T.copy())
 
     @property
     def alpha_vec(self) -> Array:
-        return np.asarray(self.alpha)
+        return self._alpha.copy()
 
 
 def _orthogonal_unit(a: Array) -> Array:
@@ -219,13 +225,16 @@ def bearing(p: ArrayLike, target_p: ArrayLike, params: LawParams) -> tuple[Array
     Returns ``(phi, radial, plane, on_axis)``: ``radial = ||P_alpha p_it||`` and
     ``plane = alpha^T p_it``.
     """
-    a = params.alpha_vec
+    a = params._alpha
     pit = np.atleast_2d(np.asarray(p, dtype=float)) - np.asarray(target_p, dtype=float)
     plane = pit @ a
     proj = pit - plane[:, None] * a
     radial = np.sqrt(np.einsum("ij,ij->i", proj, proj))
     on_axis = radial <= params.axis_eps
-    phi = np.where(on_axis[:, None], params._axis_fallback, proj / np.where(on_axis, 1.0, radial)[:, None])
+    if on_axis.any():
+        phi = np.where(on_axis[:, None], params._axis_fallback, proj / np.where(on_axis, 1.0, radial)[:, None])
+    else:
+        phi = proj / radial[:, None]
     return phi, radial, plane, on_axis
 
 
@@ -289,18 +298,26 @@ def _evaluate(
     *,
     diagnostics: bool,
 ) -> LawOutput | Array:
-    a = params.alpha_vec
+    a = params._alpha
     phi, radial, plane, on_axis = own
-    # alpha x phi_i^alpha: unit, orthogonal to alpha and phi (written out: np.cross is slow on small arrays).
-    tangent = np.stack(
-        (a[1] * phi[:, 2] - a[2] * phi[:, 1], a[2] * phi[:, 0] - a[0] * phi[:, 2], a[0] * phi[:, 1] - a[1] * phi[:, 0]),
-        axis=1,
-    )
+    # alpha x phi_i^alpha: unit, orthogonal to alpha and phi (np.cross is slow on small arrays).
+    tangent = phi @ params._cross_t
     diff = phi[:, None, :] - neighbour_phi  # (n, m, 3)
     x = np.einsum("ijk,ijk->ij", diff, diff)
     slope, saturated = params.barrier.slope(x)
-    gamma = np.where(mask, slope * np.einsum("ik,ijk->ij", tangent, diff), 0.0)
+    # Masked slots count zero (a multiply, not np.where: this is the simulator's inner loop).
+    gamma = slope * np.einsum("ik,ijk->ij", tangent, diff) * mask
     gamma_sum = gamma.sum(axis=1)
+
+    if not diagnostics and params.u_max is None:
+        # The same sum as below, with the two tangential terms gathered.
+        u = (
+            (-params.k1 * plane)[:, None] * a
+            + (-params.k2 * (radial - params.rho))[:, None] * phi
+            + (params.k0 * radial - params.k3 * gamma_sum)[:, None] * tangent
+            + target_v
+        )
+        return u
 
     u1 = (-params.k1 * plane)[:, None] * a
     u2 = (-params.k2 * (radial - params.rho))[:, None] * phi + (params.k0 * radial)[:, None] * tangent
@@ -312,7 +329,8 @@ def _evaluate(
     if params.u_max is not None:
         speed = np.sqrt(np.einsum("ij,ij->i", u, u))
         limited = speed > params.u_max
-        u = np.where(limited[:, None], u * (params.u_max / np.where(limited, speed, 1.0))[:, None], u)
+        if limited.any():
+            u = np.where(limited[:, None], u * (params.u_max / np.where(limited, speed, 1.0))[:, None], u)
     if not diagnostics:
         return u
 
@@ -348,15 +366,22 @@ def control(
 
     Returns a :class:`LawOutput` with ``n = 1`` (index ``[0]`` for the agent).
     """
-    nb = np.asarray(neighbour_phis, dtype=float)
+    nb = _numeric("neighbour_phis", neighbour_phis)
     if nb.size == 0:
         nb = np.zeros((0, 3))
     if nb.ndim != 2 or nb.shape[1] != 3:
         raise LawInputError(f"neighbour_phis must have shape (m, 3), got {nb.shape}")
-    pp = np.asarray(p, dtype=float)
+    pp = _numeric("p", p)
     if pp.shape != (3,):
         raise LawInputError(f"p must be a 3-vector, got shape {pp.shape}")
     return control_batch(pp[None, :], target_p, target_v, nb[None], np.ones((1, len(nb)), dtype=bool), params)
+
+
+def _numeric(name: str, value: ArrayLike) -> Array:
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise LawInputError(f"{name}: not numeric ({exc})") from None
 
 
 def _validated(
@@ -369,10 +394,7 @@ def _validated(
         ("target_v", target_v, (3,)),
         ("neighbour_phi", neighbour_phi, None),
     ):
-        try:
-            arr = np.asarray(value, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise LawInputError(f"{name}: not numeric ({exc})") from None
+        arr = _numeric(name, value)
         if shape is not None and arr.shape != shape:
             raise LawInputError(f"{name} must have shape {shape}, got {arr.shape}")
         if not np.all(np.isfinite(arr)):

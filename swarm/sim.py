@@ -89,8 +89,21 @@ def simulate(
         record_every = max(1, round(1.0 / (scenario.raw["sim"]["record_rate"] * dt)))
     steps = int(round(duration / dt))
 
+    # RK4 asks for the target's state and the disturbance at each stage time twice
+    # (t + dt/2 for k2 and k3; t + dt for k4 and the next step's k1): evaluate once.
+    cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def known(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        state = cache.get(t)
+        if state is None:
+            if len(cache) > 4:
+                cache.clear()
+            state = cache[t] = (motion.position(t), motion.velocity(t), scenario.disturbance_at(t))
+        return state
+
     def rhs(t: float, p: np.ndarray) -> np.ndarray:
-        return L.control_all(p, motion.position(t), motion.velocity(t), adjacency(p, d), params) + scenario.disturbance_at(t)
+        tp, tv, ud = known(t)
+        return L.control_all(p, tp, tv, adjacency(p, d), params) + ud
 
     p = scenario.positions.astype(float).copy()
     ts, ps, tps = [], [], []
@@ -98,23 +111,24 @@ def simulate(
     for k in range(steps + 1):
         t = k * dt
         if k % record_every == 0:
-            tp, tv = motion.position(t), motion.velocity(t)
+            tp, tv, ud = known(t)
             ts.append(t)
             ps.append(p.copy())
-            tps.append(tp)
+            tps.append(tp.copy())
             if sinks is not None:
-                _record(sinks, target_sink, t, k, p, tp, tv, d, params, scenario.disturbance_at(t))
+                _record(sinks, target_sink, t, k, p, tp, tv, d, params, ud)
         if k == steps:
             break
         if mode == "sampled":
-            tp, tv = motion.position(t), motion.velocity(t)
+            tp, tv, ud = known(t)
             u = L.control_all(p, tp, tv, adjacency(p, d), params)
-            p = p + (u + scenario.disturbance_at(t)) * dt
+            p = p + (u + ud) * dt
         else:
+            t_half, t_next = t + dt / 2, (k + 1) * dt
             k1 = rhs(t, p)
-            k2 = rhs(t + dt / 2, p + dt / 2 * k1)
-            k3 = rhs(t + dt / 2, p + dt / 2 * k2)
-            k4 = rhs(t + dt, p + dt * k3)
+            k2 = rhs(t_half, p + dt / 2 * k1)
+            k3 = rhs(t_half, p + dt / 2 * k2)
+            k4 = rhs(t_next, p + dt * k3)
             p = p + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         if not np.all(np.isfinite(p)):
             raise SimulationError(f"non-finite agent position at t = {t + dt:.4f} s ({mode} mode, step {dt})")
