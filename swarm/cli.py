@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     from swarm import launcher  # the emulator's flags live with it
 
     launcher.add_parser(sub, _scenario_args)
+    from swarm.analysis.cli import add_parsers as add_analysis_parsers  # analyze, compare, sweep
+
+    COMMANDS.update(add_analysis_parsers(sub))
     return parser
 
 
