@@ -316,3 +316,12 @@ def test_an_agent_that_stops_early_does_not_cut_the_others_short(tmp_path: Path)
     assert m["summary"]["min_distance"] == pytest.approx(np.sqrt(2))
     env = M.envelope(s)
     assert np.isfinite(env["radius"]).all()
+
+
+def test_the_target_moves_on_past_its_last_record() -> None:
+    tt = np.array([0.0, 1.0, 2.0])
+    tp = np.array([[0.0, 0, 0], [2.0, 0, 0], [4.0, 0, 0]])
+    tv = np.tile([2.0, 0.0, 0.0], (3, 1))
+    got = M.target_positions(tt, tp, tv, np.array([-0.5, 0.5, 2.0, 2.25]))
+    assert got[:, 0] == pytest.approx([-1.0, 1.0, 4.0, 4.5])
+    assert M.target_positions(tt[:0], tp[:0], tv[:0], np.array([1.0])).tolist() == [[0.0, 0.0, 0.0]]

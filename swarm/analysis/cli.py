@@ -84,16 +84,16 @@ def add_parsers(sub: Any) -> dict[str, Handler]:
                    help="run each point N times (repeat r adds r to network.seed)")
     p.add_argument("--out", type=Path, help="sweep folder (default: a new folder under runs/); reuse it to resume")
     p.add_argument("--metrics", metavar="A,B,...",
-                   help="metrics to plot and print (default: " + ", ".join(_sweep_defaults()) + "); any of: "
+                   help="metrics to plot and print (default: " + _sweep_defaults() + "); any of: "
                    + ", ".join(k for k in M.SUMMARY_FIELDS if not k.endswith("_pair")))
     analysis_options(p)
     return {"analyze": cmd_analyze, "compare": cmd_compare, "sweep": cmd_sweep}
 
 
-def _sweep_defaults() -> list[str]:
+def _sweep_defaults() -> str:
     from swarm.analysis.sweep import DEFAULT_METRICS
 
-    return DEFAULT_METRICS["ideal"]
+    return "; ".join(f"{mode}: {','.join(names)}" for mode, names in DEFAULT_METRICS.items())
 
 
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:

@@ -10,17 +10,19 @@ each figure is cleared once written.
 
 Per run (:func:`draw_run`), like the panels of the paper's figures:
 
-=====================  ==========================================================
-``overview.png``       all six panels (a)-(f) on one page
-``trajectories.png``   (a) 3D trajectories of the agents and the target
-``plane.png``          (b) alpha^T (p_i - p_t) against t
-``radius.png``         (c) ||p_i - p_t|| against t, with rho
-``distances.png``      (d) ||p_i - p_j|| against t, with delta0 (two panels with
-                       their own scales before and after a disturbance, as the
-                       paper draws them)
-``pseudo.png``         (e) ||phi_i - phi_j|| against t, with delta
-``control.png``        (f) ||u_i|| and the components of u_i against t
-=====================  ==========================================================
+=====================  ==========  ==============================================
+file                   pixels      what
+=====================  ==========  ==============================================
+``overview.png``       1600 x 900  all six panels (a)-(f) on one page
+``trajectories.png``   800 x 650   (a) 3D trajectories of the agents and the target
+``plane.png``          900 x 500   (b) alpha^T (p_i - p_t) against t
+``radius.png``         900 x 500   (c) ||p_i - p_t|| against t, with rho
+``distances.png``      900 x 500   (d) ||p_i - p_j|| against t, with delta0 (two
+                                   panels with their own scales before and after
+                                   a disturbance, as the paper draws them)
+``pseudo.png``         900 x 500   (e) ||phi_i - phi_j|| against t, with delta
+``control.png``        1200 x 700  (f) ||u_i|| and the components of u_i against t
+=====================  ==========  ==============================================
 
 Fault windows (``fault_applied`` .. ``fault_cleared`` events) are shaded on
 every time axis and the disturbance onset is a dotted line.

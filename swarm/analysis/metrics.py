@@ -10,7 +10,8 @@ What is measured, and from what
 -------------------------------
 The errors are the paper's objectives (21)-(23), computed from the *true*
 poses (each agent's ``p``) and the *true* target track (``logs/target.jsonl``
-interpolated at the agent's tick times), not from what an agent believed:
+interpolated at the agent's tick times, and moved on at its last velocity past
+its last record), not from what an agent believed:
 
 * plane error ``alpha^T (p_i - p_t)`` (alpha normalised), objective (21);
 * radius error ``||p_i - p_t|| - rho``, objective (22);
@@ -524,6 +525,24 @@ def _interp(t: np.ndarray, tk: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
+def target_positions(tt: np.ndarray, tp: np.ndarray, tv: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The target's position at ``t`` from its records (times ``tt``, positions ``tp``, velocities ``tv``).
+
+    Linear interpolation inside the record; outside it, the first or last state
+    moved on at its own velocity (an agent's last ticks can come after the
+    target's last publication: holding the position would show a false error).
+    Zeros when there is no record.
+    """
+    t = np.asarray(t, dtype=float)
+    if len(tt) == 0:
+        return np.zeros((len(t), 3))
+    out = _interp(t, tt, tp)
+    before, after = t < tt[0], t > tt[-1]
+    out[before] = tp[0] + (t[before] - tt[0])[:, None] * tv[0]
+    out[after] = tp[-1] + (t[after] - tt[-1])[:, None] * tv[-1]
+    return out
+
+
 def run_series(data: RunData) -> RunSeries:
     """Errors per agent on its own ticks, and distances and pseudo-distances on a common grid."""
     law = data.scenario["law"]
@@ -533,7 +552,7 @@ def run_series(data: RunData) -> RunSeries:
     agents: dict[int, AgentSeries] = {}
     for i in ids:
         a = data.agents[i]
-        tp = data.target_at(a.t) if len(data.target.t) else np.zeros((len(a.t), 3))
+        tp = target_positions(data.target.t, data.target.p, data.target.v, a.t)
         dist = np.linalg.norm(a.p - tp, axis=-1) if len(a.t) else np.zeros(0)
         agents[i] = AgentSeries(
             id=i,
@@ -549,7 +568,7 @@ def run_series(data: RunData) -> RunSeries:
         phis = np.stack([_interp(grid, data.agents[i].t, data.agents[i].phi) for i in ids], axis=1)
     else:
         positions = phis = np.zeros((len(grid), len(ids), 3))
-    target = data.target_at(grid) if len(data.target.t) else np.zeros((len(grid), 3))
+    target = target_positions(data.target.t, data.target.p, data.target.v, grid)
     distances, pairs = pair_distances(positions, ids)
     pseudo, _ = pair_distances(phis, ids)
     t_end = float(grid[-1]) if len(grid) else float(data.scenario["time"]["duration"])

@@ -20,7 +20,8 @@ The sweep directory holds::
 
 Running the same command again resumes: a point whose run directory has a
 finished manifest and a metrics.json is not run again (a finished run without
-metrics is only analysed; an unfinished one is removed and run again).  The
+metrics, or with metrics for another --tol/--window, is only analysed; an
+unfinished one is removed and run again).  The
 scenario, mode and overrides of a sweep directory are fixed by its first
 invocation; grid values may be added.
 
@@ -57,7 +58,7 @@ SWEEP_JSON = "sweep.json"
 SWEEP_CSV = "sweep.csv"
 SWEEP_PNG = "sweep.png"
 DEFAULT_METRICS = {
-    "ideal": ["t_converge", "radius_err_ss_max", "min_distance", "barrier_violations"],
+    "ideal": ["radius_err_ss_max", "min_distance", "time_below_delta0", "barrier_violations"],
     "emulate": ["delivery_ratio", "radius_err_ss_max", "min_distance", "barrier_violations"],
 }
 NOT_PLOTTABLE = {"min_distance_pair", "min_pseudo_pair"}
@@ -185,6 +186,13 @@ def is_complete(run_dir: Path) -> bool:
     return _finished(run_dir) and (run_dir / METRICS_FILE).is_file()
 
 
+def _options(run_dir: Path) -> dict[str, Any] | None:
+    try:
+        return dict(json.loads((run_dir / METRICS_FILE).read_text(encoding="utf-8")).get("options", {}))
+    except (OSError, json.JSONDecodeError, TypeError, ValueError):
+        return None
+
+
 def _finished(run_dir: Path) -> bool:
     try:
         manifest = json.loads((run_dir / "manifest.json").read_text(encoding="utf-8"))
@@ -245,6 +253,8 @@ def run_sweep(
             if is_complete(run_dir):
                 result.skipped += 1
                 status = "skipped"
+                if _options(run_dir) != {"tol": tol, "window": window}:
+                    analyze(run_dir, tol, window, figures=False)  # same run, other analysis options
             elif _finished(run_dir):
                 analyze(run_dir, tol, window, figures=False)
                 result.analysed += 1
