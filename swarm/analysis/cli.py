@@ -209,7 +209,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
          *(format_value(r.get(m), m) for m in result.metrics)]
         for r in result.rows
     ]
-    print(format_table(headers, rows))
+    if rows:
+        print(format_table(headers, rows))
     print(f"sweep:  {result.out_dir}  (ran {result.ran}, skipped {result.skipped + result.analysed} already done, failed {result.failed})")
     if result.csv_path:
         print(f"table:  {result.csv_path}")
