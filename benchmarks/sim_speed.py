@@ -52,8 +52,10 @@ def main(argv: list[str] | None = None) -> int:
             f"| {mode} | {step} | {m['n']} | {m['steps']} | {m['wall']:.3f} (+-{m['spread'] / 2:.3f}) "
             f"| {m['rate']:,.0f} | < {aim:g} s: {verdict} |"
         )
-    print(f"paper-case2, {args.duration:g} s simulated, median of {args.repeat} runs "
-          f"(Python {platform.python_version()}, numpy {np.__version__}, {platform.machine()})\n")
+    print(
+        f"paper-case2, {args.duration:g} s simulated, median of {args.repeat} runs "
+        f"(Python {platform.python_version()}, numpy {np.__version__}, {platform.machine()})\n"
+    )
     print("| mode | integration | agents | steps | wall time (s) | agent-steps/s | aim |")
     print("|---|---|---|---|---|---|---|")
     print("\n".join(rows))

@@ -9,7 +9,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from swarm.expr import FUNCTIONS, MAX_LENGTH, Expression, ExpressionError, VectorExpression
+from swarm.expr import (
+    FUNCTIONS,
+    MAX_LENGTH,
+    Expression,
+    ExpressionError,
+    VectorExpression,
+)
 
 
 @pytest.mark.parametrize(

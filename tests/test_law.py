@@ -8,6 +8,10 @@ directly instead of filtering.  The gradients are taken from what the law
 returns (its parts u1, u2, u3 and its potentials V1, V2, V3) and compared
 with the paper's formulas and with finite differences, so that a wrong sign
 or factor in swarm/law.py fails here.
+
+``LAW_EXAMPLES=2000 pytest tests/test_law.py`` runs many more examples (the
+default, 60 per property and 10 per trajectory property, keeps the file at a
+few seconds).
 """
 
 from __future__ import annotations
@@ -23,8 +27,8 @@ from hypothesis import strategies as st
 from swarm import law as L
 
 # Property tests that integrate trajectories are slower: fewer examples.
-FAST = settings(max_examples=int(os.environ.get("LAW_EXAMPLES", 60)), deadline=None)
-SLOW = settings(max_examples=int(os.environ.get("LAW_EXAMPLES", 60)) // 6, deadline=None)
+FAST = settings(max_examples=int(os.environ.get("LAW_EXAMPLES", "60")), deadline=None)
+SLOW = settings(max_examples=int(os.environ.get("LAW_EXAMPLES", "60")) // 6, deadline=None)
 
 
 def floats(lo: float, hi: float) -> st.SearchStrategy[float]:
@@ -191,7 +195,9 @@ def test_lemma1a_gradients_are_mutually_orthogonal(state, data) -> None:
     assert_orthogonal(rotation, g1, "rotation . grad V1", noise)
     assert_orthogonal(rotation, g2, "rotation . grad V2", noise)
     np.testing.assert_allclose(np.linalg.norm(rotation, axis=1), abs(prm.k0) * out.radial, rtol=1e-9, atol=1e-3 * noise)
-    np.testing.assert_allclose(np.cross(rotation, g3), 0.0, atol=1e-9 * (1 + (np.abs(rotation).max() + noise) * np.abs(g3).max()))
+    np.testing.assert_allclose(
+        np.cross(rotation, g3), 0.0, atol=1e-9 * (1 + (np.abs(rotation).max() + noise) * np.abs(g3).max())
+    )
     # grad V1 is eq. (28) and lies along alpha; the parts add up to u (eq. 37).
     np.testing.assert_allclose(g1, np.outer((p - tp) @ prm.alpha_vec, prm.alpha_vec), atol=1e-12)
     np.testing.assert_allclose(out.u, out.u1 + out.u2 + out.u3 + tv, atol=1e-12)
@@ -246,7 +252,7 @@ def test_grad_V1_and_V2_match_finite_differences(state, data) -> None:
     assert total(out, "V1") == pytest.approx(v1(p), rel=1e-12, abs=1e-14)
     assert total(out, "V2") == pytest.approx(v2(p), rel=1e-12, abs=1e-14)
 
-    g1, g2, _, rotation = gradients(out, prm)
+    g1, g2, _, _ = gradients(out, prm)
     h = 1e-6
     np.testing.assert_allclose(g1[i], fd_gradient(v1, p, i, h), rtol=1e-6, atol=1e-7)
     fd2 = fd_gradient(v2, p, i, h)
@@ -304,7 +310,7 @@ def trajectory(
 
     Returns the times, the law's output at each time and the positions.
     """
-    steps = int(round(duration / h))
+    steps = round(duration / h)
 
     def f(t: float, p: np.ndarray) -> np.ndarray:
         return L.control_all(p, tp0 + ut * t, ut, mask, prm)
@@ -360,7 +366,9 @@ def test_lyapunov_derivatives_match_eqs_43_44_46(state) -> None:
         v = np.array([total(o, name) for o in outs])
         measured = (v[:-4] - 8 * v[1:-3] + 8 * v[3:-1] - v[4:]) / (12 * h)  # fourth-order central difference
         expected = np.array([predicted(o) for o in outs[2:-2]])
-        np.testing.assert_allclose(measured, expected, rtol=2e-4, atol=1e-8 * (1 + np.abs(expected).max()), err_msg=name)
+        np.testing.assert_allclose(
+            measured, expected, rtol=2e-4, atol=1e-8 * (1 + np.abs(expected).max()), err_msg=name
+        )
 
 
 @SLOW
@@ -388,7 +396,9 @@ def test_corollary1_without_k3_pseudo_distances_are_constant(state, data) -> Non
     pseudo = np.array([pseudo_matrix(o.phi) for o in outs])
     np.testing.assert_allclose(pseudo, np.broadcast_to(pseudo[0], pseudo.shape), atol=1e-9)
     # ... and they do turn, at k0 (a check that the trajectory is not trivially frozen).
-    angle = math.atan2(float(np.cross(outs[0].phi[0], outs[-1].phi[0]) @ prm.alpha_vec), float(outs[0].phi[0] @ outs[-1].phi[0]))
+    angle = math.atan2(
+        float(np.cross(outs[0].phi[0], outs[-1].phi[0]) @ prm.alpha_vec), float(outs[0].phi[0] @ outs[-1].phi[0])
+    )
     assert angle == pytest.approx(prm.k0 * 0.25, abs=1e-8)
 
 
@@ -410,7 +420,9 @@ def test_barrier_slope_is_finite_and_repulsive_everywhere(prm, x) -> None:
     np.testing.assert_allclose(slope[saturated], held, rtol=1e-9)
     if x > barrier.threshold:
         assert slope[0] == pytest.approx(-1.0 / (x - barrier.delta**2), rel=1e-12)
-        assert float(barrier.value(np.array([x]))[0]) == pytest.approx(-math.log(x - barrier.delta**2), rel=1e-12, abs=1e-12)
+        assert float(barrier.value(np.array([x]))[0]) == pytest.approx(
+            -math.log(x - barrier.delta**2), rel=1e-12, abs=1e-12
+        )
 
 
 @FAST
@@ -442,7 +454,9 @@ def test_barrier_entered_from_outside_repels(prm, pseudo_fraction, r_i, r_j) -> 
     alpha = prm.alpha_vec
     e1, e2 = plane_basis(alpha)
     tp = np.array([0.3, -0.2, 0.1])
-    p = tp + np.array([r_i * (math.cos(-half) * e1 + math.sin(-half) * e2), r_j * (math.cos(half) * e1 + math.sin(half) * e2)])
+    p = tp + np.array(
+        [r_i * (math.cos(-half) * e1 + math.sin(-half) * e2), r_j * (math.cos(half) * e1 + math.sin(half) * e2)]
+    )
     out = evaluate(p, tp, np.zeros(3), all_pairs(2), prm)
 
     assert out.pseudo[0, 1] == pytest.approx(pseudo, rel=1e-9)
@@ -544,7 +558,12 @@ def test_just_off_the_axis_the_law_is_finite(law_params_default: L.LawParams) ->
     ],
 )
 def test_control_rejects_malformed_input_naming_it(law_params_default: L.LawParams, kwargs, names) -> None:
-    args = {"p": [0.0, 1.0, 0.0], "target_p": [0.0, 0.0, 0.0], "target_v": [2.0, 0.0, 0.0], "neighbour_phis": [[0.0, 0.0, 1.0]]}
+    args = {
+        "p": [0.0, 1.0, 0.0],
+        "target_p": [0.0, 0.0, 0.0],
+        "target_v": [2.0, 0.0, 0.0],
+        "neighbour_phis": [[0.0, 0.0, 1.0]],
+    }
     args.update(kwargs)
     with pytest.raises(L.LawInputError, match=names):
         L.control(args["p"], args["target_p"], args["target_v"], args["neighbour_phis"], law_params_default)
@@ -582,13 +601,24 @@ def test_control_batch_rejects_bad_shapes_and_masks(law_params_default: L.LawPar
     ],
 )
 def test_law_parameters_are_validated(change, names) -> None:
-    args = {"alpha": (1.0, 0.0, 0.0), "rho": 1.0, "k0": 3.0, "k1": 2.0, "k2": 8.0, "k3": 2.0, "barrier": L.LogBarrier(0.2)}
+    args = {
+        "alpha": (1.0, 0.0, 0.0),
+        "rho": 1.0,
+        "k0": 3.0,
+        "k1": 2.0,
+        "k2": 8.0,
+        "k3": 2.0,
+        "barrier": L.LogBarrier(0.2),
+    }
     args.update(change)
     with pytest.raises(L.LawInputError, match=names):
         L.LawParams(**args)
 
 
-@pytest.mark.parametrize(("delta", "guard", "names"), [(0.0, 0.25, "law.delta"), (0.2, -1.0, "law.barrier_guard"), (np.nan, 0.25, "law.delta")])
+@pytest.mark.parametrize(
+    ("delta", "guard", "names"),
+    [(0.0, 0.25, "law.delta"), (0.2, -1.0, "law.barrier_guard"), (np.nan, 0.25, "law.delta")],
+)
 def test_barrier_parameters_are_validated(delta, guard, names) -> None:
     with pytest.raises(L.LawInputError, match=names):
         L.LogBarrier(delta, guard)

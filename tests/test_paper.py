@@ -27,6 +27,14 @@ case 1, k3 = 0, 50 Hz  2.7e-9        0.01139       (2,3) 0.2156 before; 0.1780 a
 case 1, k3 = 2, 50 Hz  2.7e-9        0.01139       (2,3) 0.4954
 case 2, 50 Hz          3.4e-9 @20 s  0.06225 @20s  0.49997
 =====================  ============  ============  ====================================
+
+The continuous errors at exactly t = 10 s (1.5e-5) are not left from the
+convergence (that is ~e^-20): the disturbance switches on at t >= 10, and the
+RK4 step that ends at 10 s already sees it in its last stage, an O(dt) effect
+(3e-5 at a 2 ms step).  In case 1 with k3 = 2 pairs that meet hover at the
+range d = 0.5 m, where the graph (and so the vector field) is discontinuous:
+the trajectories depend on the step (up to 3 cm between 1 and 2 ms), the
+results asserted here do not.
 """
 
 from __future__ import annotations

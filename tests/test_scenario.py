@@ -254,7 +254,9 @@ def test_builtins_satisfy_assumption1(caplog: pytest.LogCaptureFixture) -> None:
         ("[[0, 0.5, 0], [0, -1, 0]]", ["delta = 0.2 < delta0 / min(eps, rho)", "0.4", "not guaranteed"]),
     ],
 )
-def test_assumption1_violations_are_logged(positions: str, expected: list[str], caplog: pytest.LogCaptureFixture) -> None:
+def test_assumption1_violations_are_logged(
+    positions: str, expected: list[str], caplog: pytest.LogCaptureFixture
+) -> None:
     with caplog.at_level(logging.WARNING, logger="swarm.scenario"):
         sc = S.load("quick", [f"agents.positions={positions}"])
     messages = [r.getMessage() for r in caplog.records if r.name == "swarm.scenario"]
@@ -287,10 +289,14 @@ def test_random_placement_round_trips_as_explicit_positions(tmp_path: Path) -> N
 
 @settings(max_examples=40, deadline=None)
 @given(name=st.text(max_size=30), description=st.text(max_size=80), k0=st.floats(-10, 10, allow_nan=False))
-def test_any_text_and_number_round_trips(tmp_path_factory: pytest.TempPathFactory, name: str, description: str, k0: float) -> None:
+def test_any_text_and_number_round_trips(
+    tmp_path_factory: pytest.TempPathFactory, name: str, description: str, k0: float
+) -> None:
     """Names and descriptions with quotes, backslashes, newlines or control
     characters, and any float, survive to_toml -> load."""
-    sc = S.from_dict({"name": name, "description": description, "law": {"k0": k0}, "agents": {"positions": [[0.0, 1.0, 0.0]]}})
+    sc = S.from_dict(
+        {"name": name, "description": description, "law": {"k0": k0}, "agents": {"positions": [[0.0, 1.0, 0.0]]}}
+    )
     again = reload(sc, tmp_path_factory.mktemp("rt"))
     assert again.raw == sc.raw
     assert again.name == name and again.description == description and again.law.k0 == k0

@@ -40,7 +40,10 @@ def test_every_builtin_scenario_simulates(name: str, tmp_path: Path, capsys: pyt
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("quick") / "run"
-    assert cli.main(["sim", "quick", "--set", "time.duration=1.5", "--set", "law.k3=1.5", "--out", str(out), "--quiet"]) == 0
+    assert (
+        cli.main(["sim", "quick", "--set", "time.duration=1.5", "--set", "law.k3=1.5", "--out", str(out), "--quiet"])
+        == 0
+    )
     return out
 
 
@@ -122,7 +125,11 @@ def test_sampled_mode_records_every_control_tick(tmp_path: Path) -> None:
     ],
 )
 def test_bad_input_exits_2_naming_the_problem(
-    args: list[str], names: list[str], tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+    args: list[str],
+    names: list[str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.chdir(tmp_path)  # nothing may be written to the working directory
     assert cli.main(args) == 2
