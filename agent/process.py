@@ -94,7 +94,9 @@ class AgentProcess:
             self._clear(str(request["id"]), now, "requested")
             return {"ok": True, "t": now}
         fault = F.from_dict(request["fault"], n_agents=self.node.scenario.n)
-        self.faults[fault.id] = (fault, now)
+        assert self.node.clock is not None
+        # Durations run on the run's clock, not on this agent's (possibly skewed) one.
+        self.faults[fault.id] = (fault, now - self.node.clock.offset)
         self._configure()
         self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
         return {"ok": True, "t": now, "applied": fault.describe()}
@@ -124,8 +126,10 @@ class AgentProcess:
         self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration)
 
     def _tick(self, now: float, k: int, late: float) -> None:
+        assert self.node.clock is not None
+        run_now = now - self.node.clock.offset  # ``now`` is this agent's clock: skewed by a skew fault
         for ident, (fault, applied) in list(self.faults.items()):
-            if fault.duration is not None and now >= applied + fault.duration:
+            if fault.duration is not None and run_now >= applied + fault.duration:
                 self._clear(ident, now, "duration over")
         while True:
             try:

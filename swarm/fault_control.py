@@ -29,6 +29,7 @@ from swarm.transport import Keys
 
 log = logging.getLogger("swarm.faults")
 ACK_TIMEOUT = 3.0
+INSTANT = {"kill", "restart"}  # events, not states: never "active", nothing to clear
 
 
 class Processes(Protocol):
@@ -81,9 +82,21 @@ class FaultControl:
             self._process_fault(fault)
             self.event("fault_applied", t=now, id=fault.id, fault=fault.to_dict())
         else:
+            acked: list[str] = []
             for owner in owners:
-                self._ask(owner, {"op": "apply", "fault": fault.to_dict()})
-        self.active[fault.id] = (fault, now, owners)
+                try:
+                    self._ask(owner, {"op": "apply", "fault": fault.to_dict()})
+                except F.FaultError:
+                    # All or nothing: undo it where it was applied, so no half-applied fault is left.
+                    for done in acked:
+                        try:
+                            self._ask(done, {"op": "clear", "id": fault.id})
+                        except F.FaultError as exc:
+                            log.warning("undoing %s on %s: %s", fault.id, done, exc)
+                    raise
+                acked.append(owner)
+        if fault.kind not in INSTANT:
+            self.active[fault.id] = (fault, now, owners)
         log.info("fault %s applied at t=%.3f: %s", fault.id, now, fault.describe())
         return {"ok": True, "id": fault.id, "t": now, "applied": fault.describe(), "by": owners}
 
@@ -129,11 +142,10 @@ class FaultControl:
 
     def _clear(self, ident: str, why: str) -> bool:
         fault, _, owners = self.active.pop(ident)
-        if fault.owner == "launcher":
-            if fault.kind == "pause":
-                self.processes.resume(fault.agent)  # type: ignore[arg-type]
-                self.event("fault_cleared", t=self.now(), id=ident, fault=fault.to_dict(), why=why)
-            return True  # kill and restart are events: nothing to undo
+        if fault.owner == "launcher":  # only pause lasts: kill and restart are never active
+            self.processes.resume(fault.agent)  # type: ignore[arg-type]
+            self.event("fault_cleared", t=self.now(), id=ident, fault=fault.to_dict(), why=why)
+            return True
         for owner in owners:
             try:
                 self._ask(owner, {"op": "clear", "id": ident})

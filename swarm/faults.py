@@ -37,6 +37,10 @@ skew               agent, offset (s)                agent (clock offset)
 disturb            velocity [vx, vy, vz]            agent(s): u_d added
 =================  ===============================  ========================
 
+``kill`` and ``restart`` happen at once and take no ``for``; ``pause`` needs
+one.  A partition's unnamed agents form one more group; ``isolate I`` is the
+partition ``I | everyone else``; both drop with reason ``partition``.
+
 This module only parses and validates (pure); the world, the launcher and
 the agents apply what they own.
 """
@@ -124,11 +128,14 @@ class Fault:
 
     def describe(self) -> str:
         values = " ".join(f"{k}={_show(v)}" for k, v in self.params.items())
-        where = {
-            "all": "all links" if self.owner == "world" else "all agents",
-            "agent": f"agent {self.agent}" if self.owner != "world" else f"links of agent {self.agent}",
-            "link": f"link {self.link[0]}->{self.link[1]}" if self.link else "",
-        }[self.scope]
+        if self.kind.startswith("target-"):
+            where = "the target link of " + ("every agent" if self.agent is None else f"agent {self.agent}")
+        else:
+            where = {
+                "all": "all links" if self.owner == "world" else "all agents",
+                "agent": f"agent {self.agent}" if self.owner != "world" else f"links of agent {self.agent}",
+                "link": f"link {self.link[0]}->{self.link[1]}" if self.link else "",
+            }[self.scope]
         text = f"{self.kind}{' ' + values if values else ''} on {where}"
         return text + (f" for {self.duration:g} s" if self.duration is not None else "")
 
@@ -149,8 +156,8 @@ def from_dict(raw: Any, where: str = "fault", *, n_agents: int | None = None, sc
     kind = raw.get("kind")
     if kind not in KINDS:
         raise FaultError(f"{where}: unknown fault kind {kind!r} (kinds: {', '.join(KINDS)})")
-    owner, spec, scopes = KINDS[kind]
-    names = {name for name, _, _ in spec}
+    _, spec, scopes = KINDS[kind]
+    names = [name for name, _, _ in spec]  # in the table's order, for the message
     for key in raw:
         if key not in names and key not in COMMON:
             raise FaultError(f"{where}: {kind} has no field {key!r} (fields: {', '.join([*names, 'agent', 'link', 'for', 'at'])})")
@@ -175,11 +182,17 @@ def from_dict(raw: Any, where: str = "fault", *, n_agents: int | None = None, sc
             raise FaultError(f"{where}: give either agent or link, not both")
     scope = "link" if link else "agent" if agent is not None else "all"
     if scope not in scopes:
-        need = " or ".join(sorted(scopes))
-        raise FaultError(f"{where}: {kind} applies to {need}, not to {scope}" + (" (give --agent I)" if "agent" in scopes else ""))
+        if scopes == {"agent"} and scope == "all":
+            example = f"'{kind} 2'" if kind in AGENT_FIRST else "--agent 2"
+            raise FaultError(f"{where}: {kind} needs an agent (field 'agent'; on the command line e.g. {example})")
+        need = " or ".join({"all": "all links", "agent": "one agent", "link": "one link"}[s] for s in ("all", "agent", "link") if s in scopes)
+        raise FaultError(f"{where}: {kind} applies to {need}, not to {'one ' + scope if scope != 'all' else 'all links'}")
     duration = _value(f"{where}.for", raw["for"], "pos", n_agents) if raw.get("for") is not None else None
     if kind == "pause" and duration is None:
         raise FaultError(f"{where}: pause needs a duration ('for', --for T): the agent is resumed after it")
+    if kind in ("kill", "restart") and duration is not None:
+        raise FaultError(f"{where}: {kind} happens at once and has no duration ('for'); "
+                         + ("restart the agent later with a restart fault" if kind == "kill" else "kill it with a kill fault"))
     at = None
     if scripted:
         if raw.get("at") is None:
@@ -221,10 +234,10 @@ def _value(where: str, value: Any, typ: str, n_agents: int | None) -> Any:
         seen: set[int] = set()
         groups = []
         for g in value:
-            ids = [_agent(where, a, n_agents) for a in g]
-            if seen & set(ids):
-                raise FaultError(f"{where}: agent {sorted(seen & set(ids))[0]} is in two groups")
-            seen |= set(ids)
+            ids = {_agent(where, a, n_agents) for a in g}
+            if seen & ids:
+                raise FaultError(f"{where}: agent {min(seen & ids)} is in two groups")
+            seen |= ids
             groups.append(sorted(ids))
         return groups
     if typ == "vec3expr":
@@ -258,10 +271,9 @@ def from_words(
     if kind == "partition":
         raw["groups"] = [[_word(a) for a in g.split(",") if a] for g in positional]
         positional = []
-    elif kind == "disturb":
-        if positional:
-            raw["velocity"] = [_word(v) for v in positional]
-            positional = []
+    elif kind == "disturb" and positional:
+        raw["velocity"] = [_word(v) for v in positional]
+        positional = []
     if len(positional) > len(names):
         raise FaultError(f"{kind}: too many values {positional[len(names):]} (takes: {', '.join(names) or 'none'})")
     for name, text in zip(names, positional):

@@ -340,6 +340,9 @@ class Launcher:
                 self.alive.add(key)
             else:
                 self.alive.discard(key)
+                role, _, ident = key.rpartition("/alive/")[2].partition("/")
+                if role == "agent" and ident.isdigit():
+                    self.live.poses.pop(int(ident), None)  # a dead agent's last pose is not the swarm's state
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.stop_requested = signal.Signals(signum).name

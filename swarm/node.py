@@ -98,7 +98,10 @@ class Node:
             self._writer.write(record)
 
     def event(self, name: str, **fields: Any) -> None:
-        self.write({"kind": "event", "t": self.now(), "source": self.name, "event": name, **fields})
+        # Events are on the run's clock, so that every process's events sort together: a
+        # skew fault shifts this process's stamps (``now``), not the time of its events.
+        t = self.now() - (self.clock.offset if self.clock is not None else 0.0)
+        self.write({"kind": "event", "t": t, "source": self.name, "event": name, **fields})
 
     @property
     def name(self) -> str:

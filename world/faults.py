@@ -3,8 +3,12 @@
 The world keeps the active network faults here.  After every change the
 relay is configured afresh from the scenario's base plus every active fault,
 in the order they were applied: faults on the same scope compose (a loss
-fault and a delay fault on all links both hold), and clearing one restores
-exactly what the others imply.
+fault and a delay fault on all links both hold; where two set the same
+field, the later one wins), and clearing one restores exactly what the
+others imply.  The most specific scope wins per field (link over agent over
+all links, as :class:`world.link.LinkModel` resolves them).  Partitions and
+isolations all hold at once: a copy is cut if any of them separates its two
+ends.  Of several range faults, the last applied holds.
 """
 
 from __future__ import annotations
@@ -84,7 +88,7 @@ class NetworkFaults:
         model.clear_overrides()
         merged: dict[tuple[str, Any], dict[str, Any]] = {}
         comm_range = self.base_range
-        groups: list[list[int]] = []
+        partitions: list[dict[int, int]] = []  # each: agent -> group index
         blackout_all = False
         blackout: set[int] = set()
         for a in self.active.values():
@@ -92,9 +96,9 @@ class NetworkFaults:
             if f.kind == "range":
                 comm_range = f.params["d"]
             elif f.kind == "partition":
-                groups = f.params["groups"]
+                partitions.append({a: k for k, g in enumerate(f.params["groups"]) for a in g})
             elif f.kind == "isolate":
-                groups = [[f.agent]]  # type: ignore[list-item]
+                partitions.append({f.agent: 0})  # type: ignore[dict-item]
             elif f.kind == "target-blackout":
                 if f.agent is None:
                     blackout_all = True
@@ -117,14 +121,15 @@ class NetworkFaults:
             else:
                 model.set_link(where[0], where[1], fields)
         self.relay.comm_range = comm_range
-        group_of = {a: k for k, g in enumerate(groups) for a in g}
 
         def blocked(src: Node, dst: int) -> str | None:
             if src == "target":
                 return "blackout" if blackout_all or dst in blackout else None
-            # Agents in no named group form one more group of their own.
-            if groups and group_of.get(src, -1) != group_of.get(dst, -1):  # type: ignore[arg-type]
-                return "partition"
+            # Every active partition cuts the links between its groups; the agents
+            # a partition does not name form one more group of their own.
+            for group_of in partitions:
+                if group_of.get(src, -1) != group_of.get(dst, -1):  # type: ignore[arg-type]
+                    return "partition"
             return None
 
-        self.relay.blocked = blocked if (groups or blackout_all or blackout) else None
+        self.relay.blocked = blocked if (partitions or blackout_all or blackout) else None

@@ -15,7 +15,8 @@ a thread hand-off; later ones by the scheduler loop.
   once per copy to a peer in range: ``"delivered"`` (with ``t_delivered``,
   ``latency`` = t_delivered - t_sent, ``delay`` = the sampled link delay and
   ``overhead`` = how late the world published it beyond its due time),
-  ``"dropped"`` with a ``reason`` (loss, burst, range_loss, rate), or
+  ``"dropped"`` with a ``reason`` (loss, burst, range_loss, rate; partition
+  and blackout while such a fault holds), or
   ``"in_flight"`` for copies still queued when the run stopped.
 """
 

@@ -56,8 +56,9 @@ class Record:
         Scheduled delivery time when delivered.
     reason : str or None
         When dropped: ``"range"`` (beyond ``comm_range``), ``"no_pose"``
-        (the sender's pose is unknown), or the link's reason (``"loss"``,
-        ``"burst"``, ``"range_loss"``, ``"rate"``).
+        (the sender's pose is unknown), the reason :attr:`Relay.blocked`
+        gives (``"partition"``, ``"blackout"``: a fault cut the link), or the
+        link's reason (``"loss"``, ``"burst"``, ``"range_loss"``, ``"rate"``).
     duplicate : bool
         True for the second copy of a duplicated message.
     """
