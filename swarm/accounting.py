@@ -1,0 +1,635 @@
+"""Message accounting: check that an emulated run's records balance.
+
+A Jepsen-style checker. It trusts no single process: it reads what every
+process wrote (the agents' ticks, the world's ``sent`` and ``msg`` records,
+the target's states) and checks that the accounts agree, copy by copy:
+
+1. Every phi^alpha an agent sent (each ``tick`` record; a ``wait`` record
+   sends nothing) was heard by the world: it has one ``sent`` record with the
+   same (src, seq = k).
+2. For every such message and every other agent j, j is either out of range
+   (in the record's ``range`` list) or has exactly one outcome record:
+   ``delivered``, ``dropped`` with a reason, or ``in_flight``.  With
+   duplication on (``network.duplicate > 0``) a second delivered copy is
+   allowed and flagged as a duplicate.
+3. Every copy the world delivered shows up once in the receiver's ``rx``
+   lists, and
+4. nothing shows up in an ``rx`` list that the world never delivered (a
+   phantom message).
+5. The target's states likewise: each has one outcome per agent.
+
+Records that the end of a run, or a fault, explains are *classified*, never
+dropped silently: messages an agent sent after the world stopped (its
+``stop`` event), copies delivered while the receiver was stopping or down
+(after, or within ``slack`` of, its last tick before a gap in its log: killed,
+paused or restarted), messages the world heard but the agent never logged
+(killed between publishing and logging), second copies when the scenario or a
+``duplicate`` fault duplicates.  Everything else that does not balance is
+*unexplained*; a run is ``ok`` only when there is none.
+
+The checker is pure: :func:`check` reads a :class:`RunRecords`, which
+:meth:`RunRecords.from_run` (or :meth:`RunRecords.from_dir`) gathers from a
+run directory; :func:`check_run` does both.  Times are simulated seconds
+throughout, all read from one clock (the shared epoch), so the checker can
+also insist on causality: no copy is delivered before its sampled delay has
+passed, nor received before it was sent.  An agent with a ``skew`` fault
+stamps its messages with a shifted clock: its times are trusted only to
+within the largest offset it was given.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections import Counter, defaultdict
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from swarm.data import RunData, load_run
+from swarm.logfile import iter_jsonl
+
+__all__ = [
+    "EXPLAINED",
+    "UNEXPLAINED",
+    "AccountingReport",
+    "Counts",
+    "Finding",
+    "LinkStats",
+    "RunRecords",
+    "Stats",
+    "check",
+    "check_run",
+    "format_report",
+]
+
+DEFAULT_SLACK = 0.1
+"""Simulated seconds near a process's stop within which a message may be lost
+to the stop itself.  A copy crosses Zenoh in a millisecond or two of wall time
+(a few ms of simulated time at the usual time scales, more on a loaded
+machine), and an agent drains its inbox only at its next tick (20 ms at
+50 Hz): 0.1 s covers both with room to spare while still being a small
+fraction of any run."""
+
+EPS = 1e-6  # simulated seconds: float noise in times computed from one clock
+
+UNEXPLAINED: dict[str, str] = {
+    "sent_not_in_world": "an agent sent phi (a tick record) that the world never logged as sent",
+    "world_sent_unknown": "the world logged a phi message that no agent's tick record sent",
+    "duplicate_sent": "the world logged the same (src, seq) as sent more than once",
+    "duplicate_tick": "an agent logged the same tick index twice",
+    "bad_range": "a sent record's range list names the sender or an unknown agent",
+    "missing_outcome": "an in-range peer has no outcome record for a sent message",
+    "range_and_outcome": "a peer is listed out of range and also has an outcome record",
+    "conflicting_outcomes": "a copy has several outcomes that cannot all be true",
+    "unexpected_duplicate": "a copy was delivered twice although network.duplicate = 0",
+    "bad_outcome": "an outcome record with an unknown outcome, or a drop without a reason",
+    "outcome_without_sent": "an outcome record for a phi message the world never logged as sent",
+    "early_delivery": "a copy was delivered before its sampled delay had passed",
+    "delivery_not_received": "the world delivered a copy that the receiver never listed in its rx",
+    "phantom_rx": "an agent listed a received message that the world never delivered to it",
+    "rx_mismatch": "a received message's send time differs from the one the sender logged",
+    "acausal": "a message was received or delivered before it was sent",
+    "target_missing_outcome": "a target state has no outcome record for some agent",
+    "target_outcome_without_state": "an outcome record for a target state the target never logged",
+    "target_conflicting_outcomes": "a target state's copy to one agent has several outcomes",
+}
+"""Kinds of unexplained item: each is an error in some process's accounts."""
+
+EXPLAINED: dict[str, str] = {
+    "sent_after_world_stop": "phi sent after (or within slack of) the world's stop: the world was gone",
+    "unrecorded_after_world_stop": "copies of a message the world heard as it stopped, with no outcome",
+    "sent_after_agent_log_end": "the world heard a message its sender never logged, past the end of the "
+    "sender's log or in a gap in it (killed between publishing and logging)",
+    "delivered_after_receiver_stop": "delivered within slack of, or after, the receiver's last tick: "
+    "the receiver stopped before it drained its inbox",
+    "delivered_while_receiver_down": "delivered while the receiver did not tick (killed, paused, "
+    "restarted): lost with the process or by Zenoh",
+    "duplicate": "the second copy of a message the link duplicated (network.duplicate > 0 or a duplicate fault)",
+    "target_after_world_stop": "a target state published after (or within slack of) the world's stop",
+}
+"""Kinds of classified item: what the end of a run (or the link model) explains."""
+
+_OUTCOMES = ("delivered", "dropped", "in_flight")
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One item of the report: what is wrong (or explained), and the record it is about."""
+
+    kind: str
+    text: str
+    record: Mapping[str, Any]
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Summary of a sample of durations (simulated seconds); NaN when empty."""
+
+    n: int
+    mean: float
+    p50: float
+    p99: float
+    min: float
+    max: float
+
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Stats:
+        if not values:
+            nan = math.nan
+            return cls(0, nan, nan, nan, nan, nan)
+        a = np.asarray(values, dtype=float)
+        return cls(
+            len(a), float(a.mean()), float(np.percentile(a, 50)), float(np.percentile(a, 99)),
+            float(a.min()), float(a.max()),
+        )
+
+    def text(self, unit: float = 1e3, suffix: str = " ms") -> str:
+        if self.n == 0:
+            return "none"
+        mean, p50, p99, top = (f"{x * unit:.2f}" for x in (self.mean, self.p50, self.p99, self.max))
+        return f"n={self.n} mean {mean} p50 {p50} p99 {p99} max {top}{suffix}"
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Copies on the directed link src -> dst that were in range.
+
+    ``ratio`` is delivered / in_range, where in_range counts each in-range
+    copy once (delivered, dropped or still in flight; duplicates excluded).
+    """
+
+    src: int
+    dst: int
+    in_range: int
+    delivered: int
+    dropped: int
+    in_flight: int
+    latency: Stats  # world side: t_delivered - t_sent
+    rx_latency: Stats  # receiver side: t_recv - t_sent, from the rx lists
+
+    @property
+    def ratio(self) -> float:
+        return self.delivered / self.in_range if self.in_range else math.nan
+
+
+@dataclass(frozen=True)
+class Counts:
+    """What the run sent, relayed and received (phi messages unless named target)."""
+
+    ticks: int  # phi messages the agents sent (tick records)
+    waits: int  # ticks without phi (before the first target state)
+    skipped_ticks: int  # gaps in an agent's tick indices (e.g. a restarted agent resumes at now x rate)
+    sent: int  # sent records in the world's log
+    in_range: int  # copies to peers in range (each once)
+    out_of_range: int
+    delivered: int  # first copies delivered
+    duplicates: int  # extra copies delivered
+    dropped: dict[str, int]  # by reason
+    in_flight: int
+    received: int  # entries in the agents' rx lists
+    target_states: int
+    target_delivered: int
+    target_dropped: int
+    target_in_flight: int
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+    @property
+    def loss_ratio(self) -> float:
+        """Dropped in-range copies / in-range copies (every reason)."""
+        return self.dropped_total / self.in_range if self.in_range else math.nan
+
+
+@dataclass(frozen=True)
+class AccountingReport:
+    """The result of :func:`check`.  ``ok`` iff nothing is unexplained."""
+
+    counts: Counts
+    unexplained: dict[str, list[Finding]]
+    explained: dict[str, list[Finding]]
+    links: dict[tuple[int, int], LinkStats]
+    latency: Stats  # world side, every delivered phi copy: t_delivered - t_sent
+    rx_latency: Stats  # receiver side: t_recv - t_sent
+    delay: Stats  # the link delay the world sampled for each delivered copy
+    overhead: Stats  # how late the world published a copy beyond its due time
+    world_stop: float | None
+    slack: float
+
+    @property
+    def ok(self) -> bool:
+        return not any(self.unexplained.values())
+
+    def n_unexplained(self, kind: str | None = None) -> int:
+        if kind is not None:
+            return len(self.unexplained.get(kind, []))
+        return sum(len(v) for v in self.unexplained.values())
+
+    def n_explained(self, kind: str | None = None) -> int:
+        if kind is not None:
+            return len(self.explained.get(kind, []))
+        return sum(len(v) for v in self.explained.values())
+
+
+@dataclass
+class RunRecords:
+    """The records an accounting needs, gathered from a run.
+
+    Attributes
+    ----------
+    n : int
+        Number of agents (ids 1..n).
+    duplicate : float
+        The scenario's ``network.duplicate`` probability (0: no copy may be
+        delivered twice).
+    agents : dict of int to list of dict
+        Each agent's log in order: its ``tick`` and ``wait`` records (with
+        their ``rx`` lists) and its ``event`` records.
+    world : list of dict
+        The world's log in order: ``sent``, ``msg`` and ``event`` records.
+    target : list of dict
+        The target's ``state`` records.
+    """
+
+    n: int
+    duplicate: float = 0.0
+    agents: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
+    world: list[dict[str, Any]] = field(default_factory=list)
+    target: list[dict[str, Any]] = field(default_factory=list)
+
+    @classmethod
+    def from_dir(cls, path: str | Path) -> RunRecords:
+        """Gather the records of the run directory ``path``."""
+        return cls.from_run(load_run(path))
+
+    @classmethod
+    def from_run(cls, data: RunData) -> RunRecords:
+        """Gather the records of a loaded run.
+
+        :func:`swarm.data.load_run` keeps only the agents' ``tick`` records and
+        the world's ``msg`` records; the accounting also needs ``wait``
+        records (whose ``rx`` lists hold messages too), the world's ``sent``
+        records and the stop events, so it reads those logs again.
+        """
+        logs = Path(data.path) / "logs"
+        n = int(data.manifest.get("n_agents") or (max(data.ids) if data.ids else 0))
+        agents = {}
+        for i in range(1, n + 1):
+            log = logs / f"agent-{i}.jsonl"
+            agents[i] = [r for r in iter_jsonl(log) if r.get("kind") in ("tick", "wait", "event")] if log.exists() else []
+        world_log, target_log = logs / "world.jsonl", logs / "target.jsonl"
+        world = list(iter_jsonl(world_log)) if world_log.exists() else []
+        target = [r for r in iter_jsonl(target_log) if r.get("kind") == "state"] if target_log.exists() else []
+        duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
+        return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target)
+
+
+def check_run(data: RunData, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
+    """Check the accounts of a loaded emulated run (see the module docstring)."""
+    return check(RunRecords.from_run(data), slack=slack)
+
+
+class _Findings:
+    def __init__(self) -> None:
+        self.unexplained: dict[str, list[Finding]] = defaultdict(list)
+        self.explained: dict[str, list[Finding]] = defaultdict(list)
+
+    def bad(self, kind: str, text: str, record: Mapping[str, Any]) -> None:
+        assert kind in UNEXPLAINED, kind
+        self.unexplained[kind].append(Finding(kind, text, record))
+
+    def fine(self, kind: str, text: str, record: Mapping[str, Any]) -> None:
+        assert kind in EXPLAINED, kind
+        self.explained[kind].append(Finding(kind, text, record))
+
+
+def _stop_time(records: Iterable[Mapping[str, Any]]) -> float | None:
+    """The ``t`` of a log's stop event, or None."""
+    for r in records:
+        if r.get("kind") == "event" and r.get("event") == "stop":
+            return float(r["t"])
+    return None
+
+
+def _last_time(records: Iterable[Mapping[str, Any]]) -> float | None:
+    times = [float(r[k]) for r in records for k in ("t", "t_recv", "t_delivered") if isinstance(r.get(k), (int, float))]
+    return max(times) if times else None
+
+
+def _faults_applied(records: Iterable[Mapping[str, Any]], kind: str) -> list[Mapping[str, Any]]:
+    """The ``fault`` dicts of a log's ``fault_applied`` events of one kind."""
+    out = []
+    for r in records:
+        fault = r.get("fault")
+        if (
+            r.get("kind") == "event" and r.get("event") == "fault_applied"
+            and isinstance(fault, Mapping) and fault.get("kind") == kind
+        ):
+            out.append(fault)
+    return out
+
+
+def _down_windows(times: Sequence[float], slack: float) -> list[tuple[float, float]]:
+    """When an agent was not ticking: (tick before, tick after) for every gap longer
+    than ``slack`` and five tick periods, and (last tick, inf)."""
+    if not times:
+        return []
+    ts = sorted(times)
+    period = float(np.median(np.diff(ts))) if len(ts) > 1 else 0.0
+    gap = max(slack, 5.0 * period)
+    out = [(a, b) for a, b in itertools.pairwise(ts) if b - a > gap]
+    out.append((ts[-1], math.inf))
+    return out
+
+
+def _window_at(windows: Sequence[tuple[float, float]], t: float, before: float, after: float) -> tuple[float, float] | None:
+    for a, b in windows:
+        if a - before <= t <= b + after:
+            return a, b
+    return None
+
+
+def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
+    """Balance the records of one run; see the module docstring for the rules.
+
+    Parameters
+    ----------
+    rec : RunRecords
+        The run's records.
+    slack : float
+        Simulated seconds before a process's stop (or last tick) within which
+        a message lost to that stop is classified rather than an error
+        (:data:`DEFAULT_SLACK`).
+
+    Returns
+    -------
+    AccountingReport
+    """
+    f = _Findings()
+    ids = set(range(1, rec.n + 1))
+    world_stop = _stop_time(rec.world)
+    world_end = world_stop if world_stop is not None else _last_time(rec.world)
+    # Faults that change what balances: duplication allows second copies, a skewed
+    # clock widens every comparison of that agent's times with the others'.
+    dup_ok = rec.duplicate > 0 or any(float(x.get("p", 0.0)) > 0 for x in _faults_applied(rec.world, "duplicate"))
+    skew = {i: max((abs(float(x.get("offset", 0.0))) for x in _faults_applied(log, "skew")), default=0.0)
+            for i, log in rec.agents.items()}
+
+    def ce(i: Any) -> float:
+        return skew.get(i, 0.0) if isinstance(i, int) else 0.0
+
+    # -- the agents' side: ticks sent, rx lists ------------------------------
+    ticks: dict[tuple[int, int], dict[str, Any]] = {}
+    last_k: dict[int, int] = {}
+    tick_times: dict[int, list[float]] = defaultdict(list)
+    rx: dict[tuple[int, int, int], list[tuple[list[Any], dict[str, Any]]]] = defaultdict(list)  # (dst, src, seq)
+    waits = skipped = received = 0
+    for i, log in sorted(rec.agents.items()):
+        ks: set[int] = set()
+        for r in log:
+            kind = r.get("kind")
+            if kind not in ("tick", "wait"):
+                continue
+            k = int(r["k"])
+            if k in ks:
+                f.bad("duplicate_tick", f"agent {i} logged tick {k} twice", r)
+            ks.add(k)
+            tick_times[i].append(float(r["t"]))
+            for entry in r.get("rx", []):
+                src, seq = int(entry[0]), int(entry[1])
+                rx[(i, src, seq)].append((entry, r))
+                received += 1
+            if kind == "wait":
+                waits += 1
+            elif (i, k) not in ticks:
+                ticks[(i, k)] = r
+        if ks:
+            last_k[i] = max(ks)
+            skipped += max(ks) - min(ks) + 1 - len(ks)
+    down = {i: _down_windows(times, slack) for i, times in tick_times.items()}
+
+    # -- rule 1: every phi an agent sent reached the world -------------------
+    sent: dict[tuple[int, int], dict[str, Any]] = {}
+    for r in rec.world:
+        if r.get("kind") != "sent" or r.get("type", "phi") != "phi":
+            continue
+        key = (int(r["src"]), int(r["seq"]))
+        if key in sent:
+            f.bad("duplicate_sent", f"phi {key[0]}:{key[1]} logged as sent twice", r)
+            continue
+        sent[key] = r
+    for (i, k), r in sorted(ticks.items()):
+        if (i, k) in sent:
+            continue
+        if world_end is not None and float(r["t"]) >= world_end - slack - ce(i):
+            f.fine("sent_after_world_stop", f"phi {i}:{k} sent at t={r['t']:.3f}, world stopped at {world_end:.3f}", r)
+        else:
+            f.bad("sent_not_in_world", f"phi {i}:{k} sent at t={r['t']:.3f} never reached the world", r)
+    for (i, k), r in sorted(sent.items()):
+        if (i, k) in ticks:
+            continue
+        gap = _window_at(down.get(i, []), float(r["t_sent"]), EPS, 0.0)
+        if i in ids and (k > last_k.get(i, -1) or gap is not None):
+            where = f"ends at tick {last_k.get(i)}" if gap is None or gap[1] == math.inf else f"stops at t={gap[0]:.3f}"
+            f.fine("sent_after_agent_log_end", f"phi {i}:{k}: agent {i}'s log {where}", r)
+        else:
+            f.bad("world_sent_unknown", f"phi {i}:{k} in the world's log but in no tick record of agent {i}", r)
+
+    # -- rule 2: one outcome per in-range peer --------------------------------
+    copies: dict[tuple[int, int, int], list[dict[str, Any]]] = defaultdict(list)  # (src, dst, seq)
+    target_copies: dict[tuple[int, int], list[dict[str, Any]]] = defaultdict(list)  # (dst, seq)
+    for r in rec.world:
+        if r.get("kind") != "msg":
+            continue
+        if r.get("outcome") not in _OUTCOMES or (r["outcome"] == "dropped" and not r.get("reason")):
+            f.bad("bad_outcome", f"outcome {r.get('outcome')!r} reason {r.get('reason')!r}", r)
+        if r.get("type") == "target":
+            target_copies[(int(r["dst"]), int(r["seq"]))].append(r)
+        else:
+            copies[(int(r["src"]), int(r["dst"]), int(r["seq"]))].append(r)
+
+    in_range = out_of_range = delivered_n = duplicates = in_flight_n = 0
+    dropped: Counter[str] = Counter()
+    link: dict[tuple[int, int], Counter[str]] = defaultdict(Counter)
+    link_lat: dict[tuple[int, int], list[float]] = defaultdict(list)
+    latency: list[float] = []
+    delays: list[float] = []
+    overheads: list[float] = []
+    deliveries: dict[tuple[int, int, int], list[dict[str, Any]]] = defaultdict(list)  # (dst, src, seq)
+    for (i, k), s in sorted(sent.items()):
+        out = {int(j) for j in s.get("range", [])}
+        if out - (ids - {i}):
+            f.bad("bad_range", f"phi {i}:{k}: range list {sorted(out)} names {sorted(out - (ids - {i}))}", s)
+        for j in sorted(ids - {i}):
+            recs = copies.pop((i, j, k), [])
+            if j in out:
+                out_of_range += 1
+                if recs:
+                    f.bad("range_and_outcome", f"phi {i}:{k} -> {j}: out of range and {recs[0]['outcome']}", recs[0])
+                continue
+            if not recs:
+                if world_end is not None and float(s["t_recv"]) >= world_end - slack:
+                    f.fine("unrecorded_after_world_stop", f"phi {i}:{k} -> {j}: heard at t={s['t_recv']:.3f}", s)
+                else:
+                    f.bad("missing_outcome", f"phi {i}:{k} -> {j}: in range, no outcome", s)
+                continue
+            in_range += 1
+            outcomes = [r["outcome"] for r in recs]
+            if len(recs) > 1 and ("dropped" in outcomes or len(recs) > 2):
+                f.bad("conflicting_outcomes", f"phi {i}:{k} -> {j}: outcomes {outcomes}", recs[1])
+            first = recs[0]
+            link[(i, j)][first["outcome"]] += 1
+            if first["outcome"] == "dropped":
+                dropped[str(first["reason"])] += 1
+            elif first["outcome"] == "in_flight":
+                in_flight_n += 1
+            for n_copy, r in enumerate(recs):
+                if r["outcome"] == "dropped":
+                    continue
+                if n_copy > 0:
+                    if dup_ok:
+                        f.fine("duplicate", f"phi {i}:{k} -> {j}: copy {n_copy + 1}", r)
+                    else:
+                        f.bad("unexpected_duplicate", f"phi {i}:{k} -> {j}: copy {n_copy + 1}", r)
+                if r["outcome"] != "delivered":
+                    continue
+                if n_copy == 0:
+                    delivered_n += 1
+                else:
+                    duplicates += 1
+                t_del = float(r["t_delivered"])
+                delay = float(r.get("delay", 0.0))
+                lat = t_del - float(s["t_sent"])  # the agent's own stamp (the msg record's may be the world's)
+                if t_del < float(s["t_recv"]) + delay - EPS:
+                    f.bad("early_delivery", f"phi {i}:{k} -> {j}: delivered at {t_del:.4f}, due "
+                          f"{float(s['t_recv']) + delay:.4f}", r)
+                if lat < -EPS - ce(i):
+                    f.bad("acausal", f"phi {i}:{k} -> {j}: delivered {-lat * 1e3:.2f} ms before it was sent", r)
+                latency.append(lat)
+                link_lat[(i, j)].append(lat)
+                delays.append(delay)
+                if "overhead" in r:
+                    overheads.append(float(r["overhead"]))
+                deliveries[(j, i, k)].append(r)
+    for (i, j, k), recs in sorted(copies.items()):
+        for r in recs:
+            f.bad("outcome_without_sent", f"phi {i}:{k} -> {j}: {r['outcome']}, but never logged as sent", r)
+
+    # -- rules 3 and 4: deliveries against rx lists ---------------------------
+    rx_lat: dict[tuple[int, int], list[float]] = defaultdict(list)
+    all_rx_lat: list[float] = []
+    for key in sorted(set(deliveries) | set(rx)):
+        j, i, k = key
+        got = rx.get(key, [])
+        made = sorted(deliveries.get(key, []), key=lambda r: float(r["t_delivered"]))
+        s = sent.get((i, k))
+        for n_entry, (entry, tick) in enumerate(got):
+            t_sent, t_recv = float(entry[2]), float(entry[3])
+            if s is not None and abs(t_sent - float(s["t_sent"])) > EPS:
+                f.bad("rx_mismatch", f"agent {j} got {i}:{k} stamped {t_sent:.4f}, sent at {float(s['t_sent']):.4f}", tick)
+            if t_recv < t_sent - EPS - ce(i) - ce(j):
+                f.bad("acausal", f"agent {j} got {i}:{k} {(t_sent - t_recv) * 1e3:.2f} ms before it was sent", tick)
+            if n_entry < len(made):  # a phantom's latency means nothing
+                rx_lat[(i, j)].append(t_recv - t_sent)
+                all_rx_lat.append(t_recv - t_sent)
+        for _, tick in got[len(made):]:
+            f.bad("phantom_rx", f"agent {j} listed {i}:{k} (t={tick['t']:.3f}), never delivered to it", tick)
+        for r in made[len(got):]:
+            t_del = float(r["t_delivered"])
+            gap = _window_at(down.get(j, []), t_del, slack + ce(j), ce(j))
+            if gap is not None and gap[1] == math.inf:
+                f.fine("delivered_after_receiver_stop",
+                       f"phi {i}:{k} -> {j} delivered at {t_del:.3f}, receiver's last tick {gap[0]:.3f}", r)
+            elif gap is not None:
+                f.fine("delivered_while_receiver_down",
+                       f"phi {i}:{k} -> {j} delivered at {t_del:.3f}, receiver silent {gap[0]:.3f}-{gap[1]:.3f}", r)
+            else:
+                f.bad("delivery_not_received", f"phi {i}:{k} -> {j} delivered at {t_del:.3f}, not in any rx", r)
+
+    # -- rule 5: the target's states -------------------------------------------
+    t_in_flight = t_dropped = t_delivered = 0
+    states = {int(r["seq"]): r for r in rec.target}
+    for seq, st in sorted(states.items()):
+        for j in sorted(ids):
+            recs = target_copies.pop((j, seq), [])
+            if not recs:
+                if world_end is not None and float(st["t"]) >= world_end - slack:
+                    f.fine("target_after_world_stop", f"target {seq} -> {j} at t={st['t']:.3f}", st)
+                else:
+                    f.bad("target_missing_outcome", f"target state {seq} -> agent {j}: no outcome", st)
+                continue
+            outcomes = [r["outcome"] for r in recs]
+            if len(recs) > 1 and ("dropped" in outcomes or len(recs) > 2 or not dup_ok):
+                f.bad("target_conflicting_outcomes", f"target {seq} -> {j}: outcomes {outcomes}", recs[1])
+            t_delivered += outcomes[0] == "delivered"
+            t_dropped += outcomes[0] == "dropped"
+            t_in_flight += outcomes[0] == "in_flight"
+    for (j, seq), recs in sorted(target_copies.items()):
+        f.bad("target_outcome_without_state", f"target {seq} -> {j}: {recs[0]['outcome']}, no such state", recs[0])
+
+    links = {
+        key: LinkStats(
+            key[0], key[1], sum(c.values()), c["delivered"], c["dropped"], c["in_flight"],
+            Stats.of(link_lat.get(key, [])), Stats.of(rx_lat.get(key, [])),
+        )
+        for key, c in sorted(link.items())
+    }
+    counts = Counts(
+        ticks=len(ticks), waits=waits, skipped_ticks=skipped, sent=len(sent), in_range=in_range,
+        out_of_range=out_of_range, delivered=delivered_n, duplicates=duplicates, dropped=dict(sorted(dropped.items())),
+        in_flight=in_flight_n, received=received, target_states=len(states), target_delivered=t_delivered,
+        target_dropped=t_dropped, target_in_flight=t_in_flight,
+    )
+    return AccountingReport(
+        counts=counts,
+        unexplained={k: v for k, v in f.unexplained.items() if v},
+        explained={k: v for k, v in f.explained.items() if v},
+        links=links,
+        latency=Stats.of(latency),
+        rx_latency=Stats.of(all_rx_lat),
+        delay=Stats.of(delays),
+        overhead=Stats.of(overheads),
+        world_stop=world_stop,
+        slack=slack,
+    )
+
+
+def format_report(report: AccountingReport, *, examples: int = 3) -> str:
+    """A readable summary: verdict, counts, latencies, links, and up to
+    ``examples`` items of each kind of finding."""
+    c = report.counts
+    lines = [
+        f"accounting: {'OK' if report.ok else 'FAILED'} "
+        f"({report.n_unexplained()} unexplained, {report.n_explained()} classified)",
+        f"phi sent {c.ticks} (world heard {c.sent}; {c.waits} ticks waited, {c.skipped_ticks} tick indices missing)",
+        f"copies in range {c.in_range}, out of range {c.out_of_range}: delivered {c.delivered}"
+        f" (+{c.duplicates} duplicates), dropped {c.dropped_total}"
+        + (f" ({', '.join(f'{k} {v}' for k, v in c.dropped.items())})" if c.dropped else "")
+        + f", in flight {c.in_flight}; loss ratio {c.loss_ratio:.4f}; received {c.received}",
+        f"target states {c.target_states}: delivered {c.target_delivered}, dropped {c.target_dropped},"
+        f" in flight {c.target_in_flight}",
+        f"latency (world) {report.latency.text()}",
+        f"latency (rx)    {report.rx_latency.text()}",
+        f"link delay      {report.delay.text()}",
+        f"world overhead  {report.overhead.text()}",
+    ]
+    if report.links:
+        lines.append("links (src->dst: delivered/in range, ratio, latency p50/p99 ms):")
+        for (i, j), s in report.links.items():
+            lines.append(
+                f"  {i}->{j}: {s.delivered}/{s.in_range} {s.ratio:.3f}  "
+                f"{s.latency.p50 * 1e3:.2f}/{s.latency.p99 * 1e3:.2f}"
+            )
+    sections = (("unexplained", report.unexplained, UNEXPLAINED), ("classified", report.explained, EXPLAINED))
+    for title, table, docs in sections:
+        for kind, items in table.items():
+            lines.append(f"{title} {kind}: {len(items)} ({docs[kind]})")
+            lines.extend(f"    {item.text}" for item in items[:examples])
+            if len(items) > examples:
+                lines.append(f"    ... {len(items) - examples} more")
+    return "\n".join(lines)
