@@ -20,7 +20,7 @@ the target's states) and checks that the accounts agree, copy by copy:
 
 Records that the end of a run, or a fault, explains are *classified*, never
 dropped silently: messages an agent sent after the world stopped (its
-``stop`` event), copies delivered while the receiver was stopping or down
+``stop`` event) or as the run's router died with the launcher, copies delivered while the receiver was stopping or down
 (after, or within ``slack`` of, its last tick before a gap in its log: killed,
 paused or restarted), messages the world heard but the agent never logged
 (killed between publishing and logging), second copies when the scenario or a
@@ -101,6 +101,8 @@ UNEXPLAINED: dict[str, str] = {
 
 EXPLAINED: dict[str, str] = {
     "sent_after_world_stop": "phi sent after (or within slack of) the world's stop: the world was gone",
+    "lost_with_the_router": "phi or target state sent within slack of its sender's stop, which the sender "
+    "made because the launcher, and with it the run's router, was gone",
     "unrecorded_after_world_stop": "copies of a message the world heard as it stopped, with no outcome",
     "sent_after_agent_log_end": "the world heard a message its sender never logged, past the end of the "
     "sender's log or in a gap in it (killed between publishing and logging)",
@@ -253,7 +255,7 @@ class RunRecords:
     world : list of dict
         The world's log in order: ``sent``, ``msg`` and ``event`` records.
     target : list of dict
-        The target's ``state`` records.
+        The target's log: its ``state`` records and its ``event`` records.
     """
 
     n: int
@@ -284,7 +286,7 @@ class RunRecords:
             agents[i] = [r for r in iter_jsonl(log) if r.get("kind") in ("tick", "wait", "event")] if log.exists() else []
         world_log, target_log = logs / "world.jsonl", logs / "target.jsonl"
         world = list(iter_jsonl(world_log)) if world_log.exists() else []
-        target = [r for r in iter_jsonl(target_log) if r.get("kind") == "state"] if target_log.exists() else []
+        target = [r for r in iter_jsonl(target_log) if r.get("kind") in ("state", "event")] if target_log.exists() else []
         duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
         return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target)
 
@@ -308,12 +310,16 @@ class _Findings:
         self.explained[kind].append(Finding(kind, text, record))
 
 
+def _stop_event(records: Iterable[Mapping[str, Any]]) -> Mapping[str, Any] | None:
+    """A log's last stop event, or None."""
+    stops = [r for r in records if r.get("kind") == "event" and r.get("event") == "stop"]
+    return stops[-1] if stops else None
+
+
 def _stop_time(records: Iterable[Mapping[str, Any]]) -> float | None:
-    """The ``t`` of a log's stop event, or None."""
-    for r in records:
-        if r.get("kind") == "event" and r.get("event") == "stop":
-            return float(r["t"])
-    return None
+    """The ``t`` of a log's last stop event, or None."""
+    stop = _stop_event(records)
+    return float(stop["t"]) if stop is not None else None
 
 
 def _last_time(records: Iterable[Mapping[str, Any]]) -> float | None:
@@ -383,6 +389,13 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     def ce(i: Any) -> float:
         return skew.get(i, 0.0) if isinstance(i, int) else 0.0
 
+    # Agents that stopped because the launcher (which runs the router) was gone, and when.
+    orphaned: dict[int | str, float] = {}
+    for i, log in [*rec.agents.items(), ("target", rec.target)]:
+        stop = _stop_event(log)
+        if stop is not None and "launcher is gone" in str(stop.get("reason", "")):
+            orphaned[i] = float(stop["t"])
+
     # -- the agents' side: ticks sent, rx lists ------------------------------
     ticks: dict[tuple[int, int], dict[str, Any]] = {}
     last_k: dict[int, int] = {}
@@ -428,6 +441,9 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
             continue
         if world_end is not None and float(r["t"]) >= world_end - slack - ce(i):
             f.fine("sent_after_world_stop", f"phi {i}:{k} sent at t={r['t']:.3f}, world stopped at {world_end:.3f}", r)
+        elif i in orphaned and float(r["t"]) >= orphaned[i] - slack:
+            f.fine("lost_with_the_router", f"phi {i}:{k} sent at t={r['t']:.3f}, agent {i} lost the launcher at "
+                   f"{orphaned[i]:.3f}", r)
         else:
             f.bad("sent_not_in_world", f"phi {i}:{k} sent at t={r['t']:.3f} never reached the world", r)
     for (i, k), r in sorted(sent.items()):
@@ -553,13 +569,16 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
 
     # -- rule 5: the target's states -------------------------------------------
     t_in_flight = t_dropped = t_delivered = 0
-    states = {int(r["seq"]): r for r in rec.target}
+    states = {int(r["seq"]): r for r in rec.target if r.get("kind", "state") == "state"}
     for seq, st in sorted(states.items()):
         for j in sorted(ids):
             recs = target_copies.pop((j, seq), [])
             if not recs:
                 if world_end is not None and float(st["t"]) >= world_end - slack:
                     f.fine("target_after_world_stop", f"target {seq} -> {j} at t={st['t']:.3f}", st)
+                elif "target" in orphaned and float(st["t"]) >= orphaned["target"] - slack:
+                    f.fine("lost_with_the_router", f"target {seq} -> {j} at t={st['t']:.3f}, the target lost the "
+                           f"launcher at {orphaned['target']:.3f}", st)
                 else:
                     f.bad("target_missing_outcome", f"target state {seq} -> agent {j}: no outcome", st)
                 continue

@@ -265,6 +265,27 @@ def test_a_lost_message_long_before_the_world_stopped_is_not_excused() -> None:
     assert check(rec).n_unexplained("sent_not_in_world") == 1
 
 
+def test_messages_lost_with_the_router_are_classified() -> None:
+    rec = balanced()
+    del rec.world[find(rec.world, kind="sent", src=2, seq=2)]  # the router died with the launcher at t ~ 1.0
+    rec.agents[2][-1]["reason"] = "the launcher is gone"
+    report = check(rec)
+    assert report.ok, format_report(report)
+    assert report.n_explained("lost_with_the_router") == 1
+    rec.agents[2][-1]["reason"] = "duration reached"
+    assert check(rec).n_unexplained("sent_not_in_world") == 1
+
+
+def test_target_states_lost_with_the_router_are_classified() -> None:
+    rec = balanced()
+    rec.target += [{"kind": "state", "t": 0.95, "seq": 1, "p": [0, 0, 0], "v": [0, 0, 0]},
+                   {"kind": "event", "t": 1.0, "event": "stop", "reason": "the launcher is gone"}]
+    report = check(rec)
+    assert report.ok and report.n_explained("lost_with_the_router") == 3  # one per agent
+    rec.target[-1]["reason"] = "duration reached"
+    assert check(rec).n_unexplained("target_missing_outcome") == 3
+
+
 def test_a_delivery_as_the_receiver_stopped_is_classified() -> None:
     rec = balanced()
     rec.world.insert(-1, delivered(3, 1, 2, 1.002, 1.013, 1.014, 0.01))
