@@ -67,7 +67,8 @@ class World:
             self.relay.update_pose(i, p, -1.0)
         self.faults = NetworkFaults(self.relay, sc.comm_range)
         self.lock = threading.Condition()
-        self.meta: dict[tuple[str, Any, int, int], tuple[float, float]] = {}  # copy -> (t_sent, distance)
+        # copy -> (t_sent, distance, copies still queued: 2 for a duplicated copy)
+        self.meta: dict[tuple[str, Any, int, int], tuple[float, float, int]] = {}
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
         self.dropped: dict[str, int] = {}
 
@@ -141,7 +142,8 @@ class World:
     def _account(self, records: list[Record], t_sent: float) -> None:
         for r in records:
             if r.outcome == "delivered":
-                self.meta[(r.kind, r.src, r.dst, r.seq)] = (t_sent, r.distance)
+                key = (r.kind, r.src, r.dst, r.seq)
+                self.meta[key] = (t_sent, r.distance, self.meta.get(key, (0.0, 0.0, 0))[2] + 1)
             elif r.reason != "range":
                 self.dropped[r.reason or "?"] = self.dropped.get(r.reason or "?", 0) + 1
                 self.node.write(
@@ -167,7 +169,10 @@ class World:
             self.node.write(self._copy_record(d, "delivered", t_out))
 
     def _copy_record(self, d: Delivery, outcome: str, t_out: float | None = None) -> dict[str, Any]:
-        t_sent, distance = self.meta.pop((d.kind, d.src, d.dst, d.seq), (d.send_time, float("nan")))
+        key = (d.kind, d.src, d.dst, d.seq)
+        t_sent, distance, queued = self.meta.pop(key, (d.send_time, float("nan"), 1))
+        if queued > 1:  # the other copy of a duplicated message is still queued: it needs the same facts
+            self.meta[key] = (t_sent, distance, queued - 1)
         rec: dict[str, Any] = {
             "kind": "msg",
             "type": d.kind,
