@@ -92,6 +92,7 @@ UNEXPLAINED: dict[str, str] = {
     "delivery_not_received": "the world delivered a copy that the receiver never listed in its rx",
     "phantom_rx": "an agent listed a received message that the world never delivered to it",
     "rx_mismatch": "a received message's send time differs from the one the sender logged",
+    "record_mismatch": "an outcome record's send time differs from the one in the message's sent record",
     "acausal": "a message was received or delivered before it was sent",
     "target_missing_outcome": "a target state has no outcome record for some agent",
     "target_outcome_without_state": "an outcome record for a target state the target never logged",
@@ -495,6 +496,10 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                     f.bad("missing_outcome", f"phi {i}:{k} -> {j}: in range, no outcome", s)
                 continue
             in_range += 1
+            for r in recs:
+                if abs(float(r.get("t_sent", math.nan)) - float(s["t_sent"])) > EPS or r.get("t_sent") is None:
+                    f.bad("record_mismatch", f"phi {i}:{k} -> {j}: {r['outcome']} copy says t_sent={r.get('t_sent')}, "
+                          f"sent record {float(s['t_sent']):.6f}", r)
             outcomes = [r["outcome"] for r in recs]
             if len(recs) > 1 and ("dropped" in outcomes or len(recs) > 2):
                 f.bad("conflicting_outcomes", f"phi {i}:{k} -> {j}: outcomes {outcomes}", recs[1])

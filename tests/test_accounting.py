@@ -187,6 +187,11 @@ def received_before_sent(rec: RunRecords) -> None:
     rec.agents[3][1]["rx"] = [[1, 0, 0.0, -0.001]]
 
 
+def restamp_copy(rec: RunRecords) -> None:
+    """The world's record of a copy carries its own arrival time instead of the sender's stamp."""
+    rec.world[find(rec.world, kind="msg", src=1, dst=3, seq=0)]["t_sent"] = 0.001
+
+
 def bad_range_list(rec: RunRecords) -> None:
     rec.world[find(rec.world, kind="sent", src=1, seq=2)]["range"] = [1, 2, 3]
 
@@ -217,6 +222,7 @@ def lose_target_copy(rec: RunRecords) -> None:
         (drop_and_deliver, "conflicting_outcomes", 1),
         (deliver_early, "early_delivery", 1),
         (restamp_rx, "rx_mismatch", 1),
+        (restamp_copy, "record_mismatch", 1),
         (received_before_sent, "acausal", 1),
         (bad_range_list, "bad_range", 1),
         (tick_twice, "duplicate_tick", 1),
