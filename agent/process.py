@@ -123,7 +123,9 @@ class AgentProcess:
 
     def _loop(self) -> None:
         sc = self.node.scenario
-        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration)
+        # The first command is computed 50 ms (wall) before the epoch: see Node.run_periodic.
+        ahead = 0.05 * float(sc.raw["time"]["scale"])
+        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead)
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None
@@ -147,7 +149,10 @@ class AgentProcess:
                     extra({"ok": False, "error": str(exc)})
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
-        self.pose_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=now, p=tuple(self.core.p))))  # type: ignore[arg-type]
+        # Messages carry the time they are really sent (the first tick's is before the epoch).
+        assert self.node.clock is not None
+        t_send = self.node.clock.now()
+        self.pose_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=t_send, p=tuple(self.core.p))))  # type: ignore[arg-type]
         if phi is not None:
-            self.phi_pub.put(M.encode(M.PhiMsg(src=i, seq=k, t=now, phi=tuple(np.asarray(phi)))))  # type: ignore[arg-type]
+            self.phi_pub.put(M.encode(M.PhiMsg(src=i, seq=k, t=t_send, phi=tuple(np.asarray(phi)))))  # type: ignore[arg-type]
         self.node.write(record)

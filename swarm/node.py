@@ -241,22 +241,38 @@ class Node:
         self.stop(f"signal {signal.Signals(signum).name}")
 
     def run_periodic(
-        self, rate: Callable[[], float], step: Callable[[float, int, float], None], *, until: float
+        self,
+        rate: Callable[[], float],
+        step: Callable[[float, int, float], None],
+        *,
+        until: float,
+        first_ahead: float = 0.0,
     ) -> None:
         """Call ``step(now, k, late)`` at ``rate()`` Hz of simulated time until ``until``.
 
-        ``k`` counts ticks from ``now * rate`` at the start, so a restarted
-        process continues the sequence numbers of the one it replaces.  A
-        tick that comes due while the previous one is still running (or the
-        process was paused) runs at once, and the ticks missed meanwhile are
-        skipped, not replayed in a burst.  ``rate`` is read every tick: a
-        slow-down fault changes it.
+        ``k`` is the tick's index on the time grid (``t / dt``), so a
+        restarted process continues the sequence numbers of the one it
+        replaces.  A tick that comes due while the previous one is still
+        running (or the process was paused) runs at once, and the ticks missed
+        meanwhile are skipped, not replayed in a burst.  ``rate`` is read every
+        tick: a slow-down fault changes it.
+
+        ``first_ahead``: when the loop starts before the epoch, the tick at
+        t = 0 runs this many simulated seconds early, stamped t = 0.  Its inputs
+        (the initial state, the target's t = 0 state) are known in advance, so
+        no process starts late because all of them woke at once on few cores.
         """
         assert self.clock is not None
         clock = self.clock
         dt = 1.0 / rate()
         k = max(0, math.ceil(clock.now() / dt - 1e-9))
         t_next = k * dt
+        if k == 0 and first_ahead > 0 and clock.now() < -first_ahead:
+            clock.sleep_until(-first_ahead)
+            if self.stopping.is_set():
+                return
+            step(0.0, 0, 0.0)
+            k, t_next = 1, dt
         while not self.stopping.is_set():
             if t_next > until + 1e-9:
                 self.stop("duration reached")
@@ -266,8 +282,9 @@ class Node:
                 break
             now = clock.now()
             step(now, k, now - t_next)
-            k += 1
             dt = 1.0 / rate()
             behind = clock.now() - t_next
             # Skip the ticks whose time has already passed rather than replaying them.
-            t_next += dt * max(1, math.ceil(behind / dt - 1e-9)) if behind > dt else dt
+            ticks = max(1, math.ceil(behind / dt - 1e-9)) if behind > dt else 1
+            k += ticks
+            t_next += dt * ticks
