@@ -9,26 +9,22 @@ the runs live in the session's shared temporary directory behind a file lock
 each other's.  Module-scoped fixtures load them.
 
 What the comparisons with the sampled simulation can and cannot expect
-(measured on a 2-core machine, 20 runs of paper-case1 at time scales 1-4,
-alone and beside other runs):
+(measured on a 2-core machine, paper-case1 at time scale 4, two runs at once):
 
 * With k3 = 0 the agents do not interact, and an emulated agent computes
   exactly the sampled law at the times it really ticked (checked to 1 um by
-  replaying it).  Its tick times are not the sampled simulation's, though.
-  The first tick, when all five processes wake at once, comes 0.2-17 ms (sim)
-  late, and an agent holds still until its first tick where the sampled one
-  sets off at ~11 m/s: it starts |u(0)| x lag behind (its *start deficit*,
-  0.2-18 cm measured).  Along the circle nothing restores the phase, so a
-  quarter to a half of that deficit stays for the whole run, as a phase
-  offset: positions differ from the sampled run by 0.1-5 cm (median), pair
-  distances by up to 6.5 cm.  Late ticks later on add short spikes.
-* The sampled run's own margin for pair (2, 3) is small (0.2155 m before the
-  disturbance, 0.178 m after), smaller than that offset can be: in 2 of 20
-  emulated runs the pair went under 0.2 m before t = 10 s, in 1 it stayed
-  above after.  So the paper's strict outcome is asserted on the sampled run,
-  and the emulated run must match the sampled pair minima within its own
-  start-up tolerance (which implies the strict outcome wherever the sampled
-  margin exceeds it) and show the disturbance pushing pair (2, 3) together.
+  replaying it).  Its tick times are not exactly the sampled simulation's:
+  later ticks come a little late (p99 9-17 ms sim here) and the body moves
+  with the held input over the real interval.  The first tick is computed
+  ahead of the epoch and stamped t = 0 (its inputs are known in advance), so
+  no agent starts behind; before that change, agents woke 0.2-17 ms late at
+  t = 0 and kept a phase offset of up to 6.5 cm for the whole run.  What is
+  left: positions within 1 cm of the sampled run, pair (2, 3)'s minimum
+  0.2146-0.2274 m before the disturbance (sampled 0.2155 m) and
+  0.1767-0.1874 m after (sampled 0.1783 m) in 6 runs.  So the paper's strict
+  outcome is asserted on the emulated run too, and the pair minima must match
+  the sampled run's within 2 cm (plus half of any start deficit, which is
+  now ~0: it stays in the bound in case a first tick is ever late again).
 * With k3 = 2 the barrier interactions at the range boundary make phases
   diverge: compare outcomes and errors, not positions.  Every pair stays far
   above 0.2 m (>= 0.44 m in 15 runs), so the strict outcome is asserted.
@@ -182,9 +178,13 @@ def start_deficit(data: RunData) -> dict[int, float]:
     return {i: float(np.linalg.norm(a.u[0]) * max(a.t[0], 0.0)) for i, a in data.agents.items()}
 
 
-def final_errors(data: RunData, rho: float) -> dict[int, tuple[float, float]]:
-    """(radius error, plane error) of each agent at its last tick."""
-    return {i: (float(a.radial[-1] - rho), float(a.plane[-1])) for i, a in data.agents.items()}
+def final_errors(data: RunData, rho: float, t: float) -> dict[int, tuple[float, float]]:
+    """(radius error, plane error) of each agent at time ``t``, interpolated between its
+    ticks (so that a late or skipped last tick does not shift the comparison's phase)."""
+    return {
+        i: (float(np.interp(t, a.t, a.radial) - rho), float(np.interp(t, a.t, a.plane)))
+        for i, a in data.agents.items()
+    }
 
 
 # -- paper case 1 against the sampled simulation ------------------------------------------
@@ -272,6 +272,14 @@ def test_k3_0_emulated_run_reproduces_the_outcome(case1_k3_0: RunData, sampled: 
     assert closing > 0.01 and abs(closing - ref_closing) < 0.025, (emu[(2, 3)], ref[(2, 3)])
 
 
+def test_k3_0_emulated_run_shows_the_papers_outcome(case1_k3_0: RunData) -> None:
+    """The paper's Fig. 2(d) on the emulated swarm: every pair above 0.2 m before the
+    disturbance, pair (2, 3) under it after (margins of 1.5 and 2 cm; see the module docstring)."""
+    minima = pair_minima(case1_k3_0)
+    assert all(before > DELTA0 for before, _ in minima.values()), minima
+    assert minima[(2, 3)][1] < DELTA0, minima
+
+
 def test_k3_2_emulated_run_keeps_every_pair_apart(case1_k3_2: RunData) -> None:
     minima = pair_minima(case1_k3_2)
     assert all(min(m) > DELTA0 for m in minima.values()), minima
@@ -301,7 +309,8 @@ def test_final_errors_match_the_sampled_simulation(
     data: RunData = request.getfixturevalue(run)
     rho = float(data.scenario["law"]["rho"])
     ref = sampled[k3]
-    emu_err, ref_err = final_errors(data, rho), final_errors(ref, rho)
+    t_end = min(a.t[-1] for d in (data, ref) for a in d.agents.values())
+    emu_err, ref_err = final_errors(data, rho, t_end), final_errors(ref, rho, t_end)
 
     def rms(i: int, d: RunData) -> float:
         a = d.agents[i]
@@ -309,10 +318,10 @@ def test_final_errors_match_the_sampled_simulation(
 
     for i in data.ids:
         (r_e, z_e), (r_s, z_s) = emu_err[i], ref_err[i]
-        assert abs(z_e - z_s) < 0.005, (i, z_e, z_s)
-        assert abs(rms(i, data) - rms(i, ref)) < 0.01, (i, rms(i, data), rms(i, ref))
+        assert abs(z_e - z_s) < 0.005, f"agent {i} plane error at t={t_end:.3f}: {z_e:.5f} emulated, {z_s:.5f} sampled"
+        assert abs(rms(i, data) - rms(i, ref)) < 0.01, f"agent {i} radius RMS: {rms(i, data):.5f} vs {rms(i, ref):.5f}"
         if k3 == 0:
-            assert abs(r_e - r_s) < 0.03, (i, r_e, r_s)
+            assert abs(r_e - r_s) < 0.03, f"agent {i} radius error at t={t_end:.3f}: {r_e:.5f} vs {r_s:.5f}"
 
 
 # -- the network it was asked for -----------------------------------------------------------
