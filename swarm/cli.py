@@ -3,7 +3,10 @@
     swarm scenarios                      list the built-in scenarios
     swarm sim SCENARIO [--set k=v ...]   ideal reference simulation
     swarm run SCENARIO [--set k=v ...]   emulated swarm: one OS process per agent over Zenoh
+    swarm fault RUN KIND ...             inject a fault into a running swarm
     swarm export RUN_DIR --csv OUT_DIR   trajectories.csv (+ messages.csv, events.csv)
+    swarm check RUN_DIR                  the message accounting of an emulated run
+    swarm analyze / compare / sweep      metrics, figures, reports (swarm.analysis.cli)
 
 Each subcommand has its own ``--help``.  Errors are one line naming the
 problem, with exit status 2 for bad input and 1 for a failed run.
@@ -14,7 +17,6 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 
 from swarm import rundir
@@ -78,6 +80,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("run_dir", type=Path, help="a run directory (printed by 'swarm sim' / 'swarm run')")
     p.add_argument("--csv", type=Path, required=True, metavar="OUT_DIR", help="folder to write the CSV files into")
+    p = sub.add_parser(
+        "check",
+        help="check that an emulated run's message records balance",
+        description="A Jepsen-style accounting of an emulated run: every phi message an agent sent appears in the "
+        "world's records; for every peer in range it was delivered, dropped with a reason, or still in flight; "
+        "every delivery appears in the receiver's log and nothing else does. Records explained by the end of the "
+        "run or by a fault are classified, the rest are unexplained. Exit status 1 if anything is unexplained.",
+    )
+    p.add_argument("run_dir", type=Path, help="an emulated run directory (printed by 'swarm run')")
+
     from swarm import faults
 
     p = sub.add_parser(
@@ -143,43 +155,23 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from swarm.logfile import JsonlWriter
-    from swarm.sim import simulate
+    from swarm.sim import simulate_to_dir
 
     sc = scenario_mod.load(args.scenario, args.overrides)
     mode = args.mode or sc.raw["sim"]["mode"]
-    run = rundir.create(sc, kind="sim", mode=mode, out=args.out)
-    writers: dict[int | str, JsonlWriter] = {}
-
-    def sink(ident: int | str):  # type: ignore[no-untyped-def]
-        path = run.agent_log(ident) if isinstance(ident, int) else run.role_log(str(ident))
-        writers[ident] = JsonlWriter(path, flush_interval=1.0)
-        return writers[ident].write
+    if sc.raw.get("faults"):
+        log.warning("the ideal simulator ignores the scenario's [[faults]] timeline (faults apply to 'swarm run')")
+    show = not args.quiet and sys.stderr.isatty()
 
     def progress(fraction: float) -> None:
-        if not args.quiet and sys.stderr.isatty():
+        if show:
             print(f"\r{sc.name or 'sim'} [{mode}] {fraction * 100:5.1f}%", end="", file=sys.stderr, flush=True)
 
-    started = time.time()
-    try:
-        result = simulate(sc, mode, writers=sink, progress=progress)
-    finally:
-        for w in writers.values():
-            w.close()
-    if not args.quiet and sys.stderr.isatty():
+    run, result = simulate_to_dir(sc, args.out, mode, progress=progress)
+    if show:
         print(file=sys.stderr)
-    run.update(
-        status="finished",
-        started=started,
-        finished=time.time(),
-        wall_time=result.wall_time,
-        steps=result.steps,
-    )
     if not args.quiet:
-        print(
-            f"{sc.n} agents, {sc.duration:g} s simulated ({mode}) in {result.wall_time:.2f} s wall",
-            file=sys.stderr,
-        )
+        print(f"{sc.n} agents, {sc.duration:g} s simulated ({mode}) in {result.wall_time:.2f} s wall", file=sys.stderr)
     print(run.path)
     return 0
 
@@ -247,6 +239,18 @@ def _run_path(text: str) -> Path:
     return rundir.DEFAULT_BASE / text
 
 
+def cmd_check(args: argparse.Namespace) -> int:
+    from swarm.accounting import check_run, format_report
+    from swarm.data import load_run
+
+    data = load_run(args.run_dir)
+    if data.manifest.get("kind") != "emulation":
+        raise CliError(f"{args.run_dir} is an ideal simulation: it has no messages to account for")
+    report = check_run(data)
+    print(format_report(report))
+    return 0 if report.ok else 1
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from swarm.data import export_csv, load_run
 
@@ -261,4 +265,4 @@ def cmd_run(args: argparse.Namespace) -> int:
     return launcher.cmd_run(args)
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault}
+COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault, "check": cmd_check}

@@ -29,6 +29,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
@@ -71,6 +72,11 @@ def add_parser(sub: Any, scenario_args: Callable[[argparse.ArgumentParser], None
     scenario_args(p)
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument(
+        "--twin", action="store_true",
+        help="afterwards, also run the ideal sampled simulation of the same scenario (into RUN/twin) "
+        "and compare the two (RUN/compare/compare.html)",
+    )
+    p.add_argument(
         "--ready-timeout", type=float, default=READY_TIMEOUT, metavar="S",
         help=f"seconds to wait for every process to be ready (default {READY_TIMEOUT:g})",
     )
@@ -91,7 +97,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet)
     code = launcher.run()
     print(run.path)
+    if args.twin and code == 0:
+        twin_and_compare(sc, run.path)
     return code
+
+
+def twin_and_compare(sc: Scenario, run_path: Path) -> Path:
+    """The ideal sampled simulation of the emulated run's scenario, and the comparison of the two."""
+    from swarm.analysis.compare import compare_runs
+    from swarm.sim import simulate_to_dir
+
+    twin, _ = simulate_to_dir(sc, run_path / "twin", "sampled")
+    html = compare_runs([run_path, twin.path], run_path / "compare")
+    print(f"ideal sampled twin: {twin.path}\ncomparison: {html}", file=sys.stderr)
+    return html
 
 
 class Launcher:

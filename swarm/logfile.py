@@ -32,6 +32,7 @@ class JsonlWriter:
     ) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        _drop_torn_tail(path)
         self._file: IO[str] = path.open("a", encoding="utf-8")
         self._clock = clock
         self._interval = flush_interval
@@ -60,6 +61,27 @@ class JsonlWriter:
 
     def __exit__(self, *exc: tuple[type[BaseException] | None, BaseException | None, TracebackType | None]) -> None:
         self.close()
+
+
+def _drop_torn_tail(path: Path) -> None:
+    """Before appending to a log (a restarted agent continues its predecessor's),
+    cut a torn last line left by a kill, so the file stays one record per line."""
+    try:
+        with path.open("rb+") as f:
+            size = f.seek(0, 2)
+            if size == 0:
+                return
+            f.seek(size - 1)
+            if f.read(1) == b"\n":
+                return
+            back = min(size, 1 << 16)
+            f.seek(size - back)
+            tail = f.read(back)
+            cut = size - back + tail.rfind(b"\n") + 1 if b"\n" in tail else 0
+            f.truncate(cut)
+            log.warning("%s: dropped a torn last line of %d bytes before appending", path, size - cut)
+    except FileNotFoundError:
+        return
 
 
 def iter_jsonl(path: Path) -> Iterator[dict[str, Any]]:

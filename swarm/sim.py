@@ -23,10 +23,13 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from swarm import law as L
+from swarm import rundir
+from swarm.logfile import JsonlWriter
 from swarm.motion import TargetMotion
 from swarm.records import target_record, tick_record
 from swarm.scenario import Scenario
@@ -165,3 +168,38 @@ def _record(
         sinks[i](tick_record(t, k, p[i], out, i, ids, disturbance=disturbance, target_p=tp))
     if target_sink is not None:
         target_sink(target_record(t, tp, tv, k))
+
+
+def simulate_to_dir(
+    scenario: Scenario,
+    out: Path | None = None,
+    mode: str | None = None,
+    *,
+    progress: Progress | None = None,
+) -> tuple[rundir.RunDir, SimResult]:
+    """Run the ideal simulation into a run directory (``out``, or a new one under runs/).
+
+    The logs are the same files an emulated run writes (swarm.records), so
+    the loader, the export and the analysis read both.  A failed simulation
+    leaves its directory with the status saying why.
+    """
+    mode = mode or scenario.raw["sim"]["mode"]
+    run = rundir.create(scenario, kind="sim", mode=mode, out=out)
+    writers: dict[int | str, JsonlWriter] = {}
+
+    def sink(ident: int | str) -> Callable[[dict], None]:
+        path = run.agent_log(ident) if isinstance(ident, int) else run.role_log(str(ident))
+        writers[ident] = JsonlWriter(path, flush_interval=1.0)
+        return writers[ident].write
+
+    started = time.time()
+    try:
+        result = simulate(scenario, mode, writers=sink, progress=progress)
+    except Exception as exc:
+        run.update(status=f"failed: {exc}", finished=time.time())
+        raise
+    finally:
+        for w in writers.values():
+            w.close()
+    run.update(status="finished", started=started, finished=time.time(), wall_time=result.wall_time, steps=result.steps)
+    return run, result

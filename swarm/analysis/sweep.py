@@ -46,11 +46,11 @@ from itertools import product
 from pathlib import Path
 from typing import Any
 
-from swarm import rundir
 from swarm import scenario as scenario_mod
 from swarm.analysis import metrics as M
 from swarm.analysis.report import METRICS_FILE, analyze, write_json
 from swarm.rundir import DEFAULT_BASE
+from swarm.sim import simulate_to_dir
 
 log = logging.getLogger(__name__)
 
@@ -339,7 +339,7 @@ def _run_point(
         from swarm.sim import SimulationError
 
         try:
-            simulate_run(sc, run_dir)
+            simulate_to_dir(sc, run_dir)
         except SimulationError as exc:
             return str(exc)
         return None
@@ -377,33 +377,6 @@ def _stop(proc: subprocess.Popen[Any], already_signalled: bool = False) -> None:
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait(timeout=10)
-
-
-def simulate_run(sc: scenario_mod.Scenario, out: Path, mode: str | None = None) -> rundir.RunDir:
-    """The ideal simulation of ``sc`` into the run directory ``out`` (as ``swarm sim`` writes it)."""
-    from swarm.logfile import JsonlWriter
-    from swarm.sim import simulate
-
-    mode = mode or sc.raw["sim"]["mode"]
-    run = rundir.create(sc, kind="sim", mode=mode, out=out)
-    writers: dict[int | str, JsonlWriter] = {}
-
-    def sink(ident: int | str) -> Callable[[dict[str, Any]], None]:
-        path = run.agent_log(ident) if isinstance(ident, int) else run.role_log(str(ident))
-        writers[ident] = JsonlWriter(path, flush_interval=1.0)
-        return writers[ident].write
-
-    started = time.time()
-    try:
-        result = simulate(sc, mode, writers=sink)
-    except Exception as exc:
-        run.update(status=f"failed: {exc}", finished=time.time())
-        raise
-    finally:
-        for w in writers.values():
-            w.close()
-    run.update(status="finished", started=started, finished=time.time(), wall_time=result.wall_time, steps=result.steps)
-    return run
 
 
 # --------------------------------------------------------------------------
