@@ -48,6 +48,10 @@ class JsonlWriter:
             self.flush()
             self._last_flush = now
 
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
     def flush(self) -> None:
         self._file.flush()
 

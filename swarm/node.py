@@ -95,7 +95,8 @@ class Node:
     # -- logging -----------------------------------------------------------
     def write(self, record: dict[str, Any]) -> None:
         with self._write_lock:
-            self._writer.write(record)
+            if not self._writer.closed:  # a late Zenoh callback after the log was closed
+                self._writer.write(record)
 
     def event(self, name: str, **fields: Any) -> None:
         # Events are on the run's clock, so that every process's events sort together: a
@@ -126,6 +127,8 @@ class Node:
         one_kind = kinds[0] if len(kinds) == 1 else None
 
         def on_sample(sample: zenoh.Sample) -> None:
+            if self.stopping.is_set():
+                return  # shutting down: inputs are no longer handled
             key_str = str(sample.key_expr)
             try:
                 expect = src_from_key(key_str) if src_from_key else None
@@ -204,15 +207,28 @@ class Node:
                 else:
                     self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid())
                     body()
-                self.event("stop", reason=self.stop_reason or "finished", malformed=dict(self.malformed))
-                for entity in reversed(self._undeclare):
-                    try:
-                        entity.undeclare()
-                    except zenoh.ZError:
-                        pass
+                self._shut_down()
         finally:
-            self._writer.close()
+            with self._write_lock:
+                self._writer.close()
         return status
+
+    def _shut_down(self) -> None:
+        """Inputs first, then outputs: a callback still running on a Zenoh thread
+        (a loaded world can be behind) must never find its publisher undeclared."""
+        self.stop(self.stop_reason or "finished")
+        inputs = [e for e in self._undeclare if not isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
+        outputs = [e for e in self._undeclare if isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
+        for entity in [*reversed(inputs), *reversed(outputs)]:
+            for _ in range(50):
+                try:
+                    entity.undeclare()
+                    break
+                except zenoh.ZError:
+                    break
+                except RuntimeError:  # "Already borrowed": its callback is still running on a Zenoh thread
+                    time.sleep(0.01)
+        self.event("stop", reason=self.stop_reason, malformed=dict(self.malformed))
 
     def _wait_start(self) -> bool:
         deadline = time.monotonic() + START_TIMEOUT

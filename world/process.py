@@ -112,6 +112,8 @@ class World:
             self.relay.update_pose(msg.src, msg.p, msg.t)
 
     def _on_phi(self, msg: M.PhiMsg, key: str) -> None:
+        if self.node.stopping.is_set():
+            return  # the accounting classifies what arrives after the world stopped
         now = self.node.now()
         payload = M.encode(msg)
         with self.lock:
