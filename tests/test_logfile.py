@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from swarm.clock import FakeWall
-from swarm.logfile import JsonlWriter, LogFormatError, iter_jsonl
+from swarm.logfile import JsonlWriter, LogFormatError, finite, iter_jsonl
 
 
 def test_records_round_trip(tmp_path: Path) -> None:
@@ -35,9 +35,24 @@ def test_flushes_after_the_interval_so_a_reader_sees_records_while_it_runs(tmp_p
     w.close()
 
 
-def test_nan_is_refused_not_written(tmp_path: Path) -> None:
-    with JsonlWriter(tmp_path / "a.jsonl") as w, pytest.raises(ValueError):
-        w.write({"x": float("nan")})
+def test_non_finite_values_stay_valid_json(tmp_path: Path) -> None:
+    """NaN is no JSON: the writer gives null, so the log stays readable (tick records refuse
+    non-finite vectors earlier, with finite())."""
+    path = tmp_path / "a.jsonl"
+    with JsonlWriter(path) as w:
+        w.write({"x": float("nan"), "y": [float("inf"), 1.0]})
+    assert list(iter_jsonl(path)) == [{"x": None, "y": [None, 1.0]}]
+    with pytest.raises(ValueError, match="non-finite"):
+        finite([1.0, float("nan")])
+
+
+def test_numpy_values_are_written_as_numbers(tmp_path: Path) -> None:
+    import numpy as np
+
+    path = tmp_path / "a.jsonl"
+    with JsonlWriter(path) as w:
+        w.write({"t": np.float64(0.5), "p": np.array([1.0, 2.0]), "k": np.int64(3), "ok": np.bool_(True)})
+    assert list(iter_jsonl(path)) == [{"t": 0.5, "p": [1.0, 2.0], "k": 3, "ok": True}]
 
 
 def test_a_killed_writer_loses_at_most_its_torn_last_line(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -49,7 +64,7 @@ def test_a_killed_writer_loses_at_most_its_torn_last_line(tmp_path: Path, caplog
         "from swarm.logfile import JsonlWriter\n"
         f"w = JsonlWriter(Path({str(path)!r}), flush_interval=0.0)\n"
         "for k in range(100): w.write({'k': k})\n"
-        "w._file.write('{\"k\": 100, \"torn')\n"
+        "w._file.write(b'{\"k\": 100, \"torn')\n"
         "w._file.flush()\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n"
     )
