@@ -12,7 +12,7 @@ import logging
 import queue
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -58,13 +58,14 @@ class AgentProcess:
         self.rate = float(node.scenario.raw["time"]["control_rate"])
         self.faults: dict[str, tuple[F.Fault, float]] = {}  # id -> (fault, applied at)
         # Zenoh callbacks run on Zenoh's threads: hand messages to the tick through a queue.
-        self.inbox: queue.SimpleQueue[tuple[str, Any, float]] = queue.SimpleQueue()
+        # (kind, message, arrival time) or ("fault", request, reply callback).
+        self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
 
     def _setup(self) -> None:
-        node, i = self.node, self.node.ident
+        node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
         node.subscribe(node.keys.phi_in(i), "phi", lambda m, k: self.inbox.put(("phi", m, node.now())))
         node.subscribe(node.keys.target_in(i), "target", lambda m, k: self.inbox.put(("target", m, node.now())))
         self.pose_pub = node.publisher(node.keys.pose_out(i))
@@ -83,7 +84,7 @@ class AgentProcess:
             fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
             if fault.owner != "agent" or not fault.id:
                 raise F.FaultError(f"agent {self.node.ident} cannot apply {fault.kind}")
-        self.inbox.put(("fault", request, done.put))  # type: ignore[arg-type]
+        self.inbox.put(("fault", request, done.put))
         try:
             return done.get(timeout=2.0)
         except queue.Empty:

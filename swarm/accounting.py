@@ -392,7 +392,8 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
 
     # Agents that stopped because the launcher (which runs the router) was gone, and when.
     orphaned: dict[int | str, float] = {}
-    for i, log in [*rec.agents.items(), ("target", rec.target)]:
+    logs: list[tuple[int | str, list[dict[str, Any]]]] = [*rec.agents.items(), ("target", rec.target)]
+    for i, log in logs:
         stop = _stop_event(log)
         if stop is not None and "launcher is gone" in str(stop.get("reason", "")):
             orphaned[i] = float(stop["t"])
@@ -544,15 +545,15 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     # -- rules 3 and 4: deliveries against rx lists ---------------------------
     rx_lat: dict[tuple[int, int], list[float]] = defaultdict(list)
     all_rx_lat: list[float] = []
-    for key in sorted(set(deliveries) | set(rx)):
-        j, i, k = key
-        got = rx.get(key, [])
-        made = sorted(deliveries.get(key, []), key=lambda r: float(r["t_delivered"]))
-        s = sent.get((i, k))
+    for jik in sorted(set(deliveries) | set(rx)):
+        j, i, k = jik
+        got = rx.get(jik, [])
+        made = sorted(deliveries.get(jik, []), key=lambda r: float(r["t_delivered"]))
+        sent_rec = sent.get((i, k))
         for n_entry, (entry, tick) in enumerate(got):
             t_sent, t_recv = float(entry[2]), float(entry[3])
-            if s is not None and abs(t_sent - float(s["t_sent"])) > EPS:
-                f.bad("rx_mismatch", f"agent {j} got {i}:{k} stamped {t_sent:.4f}, sent at {float(s['t_sent']):.4f}", tick)
+            if sent_rec is not None and abs(t_sent - float(sent_rec["t_sent"])) > EPS:
+                f.bad("rx_mismatch", f"agent {j} got {i}:{k} stamped {t_sent:.4f}, sent at {float(sent_rec['t_sent']):.4f}", tick)
             if t_recv < t_sent - EPS - ce(i) - ce(j):
                 f.bad("acausal", f"agent {j} got {i}:{k} {(t_sent - t_recv) * 1e3:.2f} ms before it was sent", tick)
             if n_entry < len(made):  # a phantom's latency means nothing

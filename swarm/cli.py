@@ -176,7 +176,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fault_table(faults) -> str:  # type: ignore[no-untyped-def]
+def _fault_table(faults) -> str:
     rows = []
     for kind, (owner, spec, _) in faults.KINDS.items():
         names = " ".join(n.upper() if d is faults.REQUIRED else f"[{n}={d}]" for n, _, d in spec)

@@ -148,18 +148,18 @@ def export_csv(data: RunData, out_dir: Path) -> list[Path]:
         columns = ["type", "src", "dst", "seq", "t_sent", "outcome", "reason", "delay", "t_delivered", "latency", "distance"]
         msgs = out_dir / "messages.csv"
         with msgs.open("w", newline="", encoding="utf-8") as f:
-            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
-            w.writeheader()
-            w.writerows(data.messages)
+            dw = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
+            dw.writeheader()
+            dw.writerows(data.messages)
         written.append(msgs)
     if data.events:
         columns = ["t", "source", "event", "id", "kind", "scope", "params"]
         ev = out_dir / "events.csv"
         with ev.open("w", newline="", encoding="utf-8") as f:
-            w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
-            w.writeheader()
+            dw = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore", restval="")
+            dw.writeheader()
             for e in data.events:
-                w.writerow(_event_row(e))
+                dw.writerow(_event_row(e))
         written.append(ev)
     return written
 

@@ -46,7 +46,7 @@ _BINARY = {
     ast.Pow: operator.pow,
     ast.Mod: operator.mod,
 }
-_UNARY = {ast.UAdd: operator.pos, ast.USub: operator.neg}
+_UNARY: dict[type[ast.unaryop], Fn] = {ast.UAdd: operator.pos, ast.USub: operator.neg}
 MAX_LENGTH = 500
 
 

@@ -48,7 +48,7 @@ relation.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -67,7 +67,8 @@ class Barrier(Protocol):
     returns the slope and a boolean mask of pairs whose slope was saturated.
     """
 
-    delta: float
+    @property
+    def delta(self) -> float: ...  # read-only, so a frozen dataclass satisfies it
 
     def value(self, x: Array) -> Array: ...
 
@@ -374,7 +375,10 @@ def control(
     pp = _numeric("p", p)
     if pp.shape != (3,):
         raise LawInputError(f"p must be a 3-vector, got shape {pp.shape}")
-    return control_batch(pp[None, :], target_p, target_v, nb[None], np.ones((1, len(nb)), dtype=bool), params)
+    # control_batch validates (and converts) target_p and target_v itself.
+    return control_batch(
+        pp[None, :], cast(Array, target_p), cast(Array, target_v), nb[None], np.ones((1, len(nb)), dtype=bool), params
+    )
 
 
 def _numeric(name: str, value: ArrayLike) -> Array:

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, ClassVar, Final, Literal, TypeAlias, overload
+from typing import Any, ClassVar, Final, Literal, TypeAlias, cast, overload
 
 import msgpack
 import numpy as np
@@ -136,11 +136,12 @@ def _vec3(field: str, x: object) -> Vec3:
             x = x.tolist()
         else:
             raise MalformedMessage(f"field {field!r}: expected 3 finite floats, got {_show(x)}")
-    if len(x) != 3:  # type: ignore[arg-type]
+    x = cast("list[Any] | tuple[Any, ...]", x)  # checked above (mypy does not narrow through ``tx``)
+    if len(x) != 3:
         raise MalformedMessage(
-            f"field {field!r}: expected 3 finite floats, got {len(x)} items"  # type: ignore[arg-type]
+            f"field {field!r}: expected 3 finite floats, got {len(x)} items"
         )
-    a, b, c = x  # type: ignore[misc]
+    a, b, c = x
     ta, tb, tc = type(a), type(b), type(c)
     if (ta is float or ta is int) and (tb is float or tb is int) and (tc is float or tc is int):
         fa, fb, fc = float(a), float(b), float(c)
@@ -167,7 +168,7 @@ def _src(x: object) -> Sender:
             return x  # type: ignore[return-value]
     elif tx is str:
         if x in NAMED_SENDERS:
-            return x  # type: ignore[return-value]
+            return x
     elif isinstance(x, np.integer) and x >= 1:
         return int(x)
     raise MalformedMessage(
@@ -191,8 +192,8 @@ def _named_src(kind: str, x: object) -> str:
 
 def _seq(x: object) -> int:
     if type(x) is int or (isinstance(x, np.integer) and not isinstance(x, bool)):
-        if x >= 0:  # type: ignore[operator]
-            return int(x)  # type: ignore[arg-type]
+        if x >= 0:
+            return int(x)
     raise MalformedMessage(f"field 'seq': expected an int >= 0, got {_show(x)}")
 
 
@@ -399,7 +400,7 @@ def encode(msg: Message) -> bytes:
         d = {"v": VERSION, "kind": "stop", "src": msg.src, "seq": msg.seq, "t": msg.t}
     else:
         raise TypeError(f"not a message: {_show(msg)}")
-    return msgpack.packb(d, use_bin_type=True)  # type: ignore[no-any-return]
+    return msgpack.packb(d, use_bin_type=True)
 
 
 @overload
@@ -449,7 +450,7 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
     if tdata is bytes or tdata is bytearray:
         size = len(data)
     elif tdata is memoryview:
-        size = data.nbytes  # type: ignore[attr-defined]
+        size = data.nbytes
     else:
         raise MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")
     if size > MAX_BYTES:
@@ -469,7 +470,7 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
     if type(v) is not int or v != VERSION:
         raise MalformedMessage(f"field 'v': expected schema version {VERSION}, got {_show(v)}")
     kind = obj.get("kind")
-    keys = _KEYS.get(kind) if type(kind) is str else None  # type: ignore[arg-type]
+    keys = _KEYS.get(kind) if type(kind) is str else None
     if keys is None:
         raise MalformedMessage(f"field 'kind': unknown kind {_show(kind)}")
     if expect_kind is not None and kind != expect_kind:

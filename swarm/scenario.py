@@ -238,7 +238,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
     lw = resolved["law"]
     try:
         law = LawParams(
-            alpha=tuple(lw["alpha"]),  # type: ignore[arg-type]
+            alpha=tuple(lw["alpha"]),
             rho=lw["rho"],
             k0=lw["k0"],
             k1=lw["k1"],

@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     def publish(t: float, seq: int) -> None:
         t = max(t, 0.0)
         p, v = motion.position(t), motion.velocity(t)
-        state["pub"].put(M.encode(M.TargetMsg(src="target", seq=seq, t=t, p=tuple(p), v=tuple(v))))  # type: ignore[arg-type]
+        state["pub"].put(M.encode(M.TargetMsg(src="target", seq=seq, t=t, p=tuple(p), v=tuple(v))))
         node.write(target_record(t, p, v, seq))
 
     def body() -> None:

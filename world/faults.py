@@ -106,8 +106,8 @@ class NetworkFaults:
                     blackout.add(f.agent)
             else:
                 target = f.kind.startswith("target-")
-                scope = ("target", f.agent) if target else (f.scope, f.link or f.agent)
-                merged.setdefault(scope, {}).update(link_override(f))
+                slot = ("target", f.agent) if target else (f.scope, f.link or f.agent)
+                merged.setdefault(slot, {}).update(link_override(f))
         for (scope, where), fields in merged.items():
             if scope == "target":
                 if where is None:

@@ -204,7 +204,7 @@ def minimum(t: np.ndarray, values: np.ndarray, pairs: Sequence[Pair]) -> dict[st
     if values.size == 0 or not np.isfinite(values).any():
         return None
     k, c = np.unravel_index(int(np.argmin(np.where(np.isfinite(values), values, np.inf))), values.shape)
-    return {"value": float(values[k, c]), "pair": list(pairs[c]), "t": float(t[k])}
+    return {"value": float(values[k, c]), "pair": list(pairs[int(c)]), "t": float(t[k])}
 
 
 def intervals_below(t: np.ndarray, x: np.ndarray, level: float) -> list[tuple[float, float]]:
@@ -505,7 +505,7 @@ def common_grid(times: Sequence[np.ndarray]) -> np.ndarray:
         return first.copy()
     t0 = min(float(t[0]) for t in times)
     t1 = max(float(t[-1]) for t in times)
-    diffs = np.concatenate([np.diff(t) for t in times if len(t) > 1]) if any(len(t) > 1 for t in times) else []
+    diffs: np.ndarray | list[float] = np.concatenate([np.diff(t) for t in times if len(t) > 1]) if any(len(t) > 1 for t in times) else []
     dt = float(np.median(diffs)) if len(diffs) else 0.0
     if t1 <= t0 or dt <= 0:
         return np.array([t0])
@@ -616,7 +616,10 @@ def run_metrics(
     per_agent: dict[str, Any] = {}
     tc_all: list[float | None] = []
     tcu_all: list[float | None] = []
-    ss_plane_mean, ss_plane_max, ss_rad_mean, ss_rad_max = [], [], [], []
+    ss_plane_mean: list[float] = []
+    ss_plane_max: list[float] = []
+    ss_rad_mean: list[float] = []
+    ss_rad_max: list[float] = []
     for i in s.ids:
         a = s.agents[i]
         tc = convergence_time(a.t, [a.plane, a.radius_error], tol)

@@ -71,7 +71,8 @@ EMULATE_GRACE = 120.0  # wall seconds allowed beyond the run's own length before
 
 def split_values(text: str) -> list[str]:
     """Split ``v1,v2,...`` at top-level commas (not inside [...] or quotes)."""
-    out, depth, quote, cur = [], 0, "", []
+    out, depth, quote = [], 0, ""
+    cur: list[str] = []
     for ch in text:
         if quote:
             quote = "" if ch == quote else quote
