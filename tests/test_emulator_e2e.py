@@ -9,7 +9,7 @@ the runs live in the session's shared temporary directory behind a file lock
 each other's.  Module-scoped fixtures load them.
 
 What the comparisons with the sampled simulation can and cannot expect
-(measured on a 2-core machine, paper-case1 at time scale 4, two runs at once):
+(measured on a 2-core machine, paper-case1 at time scales 2 and 4, two runs at once):
 
 * With k3 = 0 the agents do not interact, and an emulated agent computes
   exactly the sampled law at the times it really ticked (checked to 1 um by
@@ -58,7 +58,11 @@ from swarm.scenario import load
 pytestmark = pytest.mark.e2e
 
 RUN_TIMEOUT = 120.0  # wall seconds for one `swarm run`: generous, a run here takes 3-10 s
-CASE1 = ("time.scale=4",)  # paper-case1's 20 s in 5 s
+# paper-case1's 20 s in 10 s.  At scale 4 (5 ms wall per tick) a machine whose cores are busy
+# with other work (a parallel test, a type checker) makes ticks late enough to move pair (2, 3)'s
+# minimum by >1 cm, and its margin to 0.2 m before the disturbance is 1.5 cm; at scale 2 it held at
+# 0.2148-0.2155 m with one and with two busy loops beside the run.
+CASE1 = ("time.scale=2",)
 DISTURBANCE_START = 10.0
 DELTA0 = 0.2
 
