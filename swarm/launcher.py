@@ -97,6 +97,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet)
     code = launcher.run()
     print(run.path)
+    if not args.quiet and not args.twin:
+        print(f"next: swarm analyze {run.path}  (metrics, figures, report.html)", file=sys.stderr)
     if args.twin and code == 0:
         twin_and_compare(sc, run.path)
     return code
