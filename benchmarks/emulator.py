@@ -156,19 +156,18 @@ def table(rows: list[dict[str, Any]]) -> str:
         "| RSS agent / world / launcher (MiB) |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for r in rows:
+    def rss(r: dict[str, Any], role: str) -> str:
         mem = r["memory_mib"]
+        return f"{mem[role]['rss']:.0f}" if role in mem else "-"
 
-        def rss(role: str) -> str:
-            return f"{mem[role]['rss']:.0f}" if role in mem else "-"
+    def pair(r: dict[str, Any], name: str) -> str:
+        return f"{r[f'overhead_{name}_p50_ms']:.2f} / {r[f'overhead_{name}_p99_ms']:.2f}"
 
-        def pair(name: str) -> str:
-            return f"{r[f'overhead_{name}_p50_ms']:.2f} / {r[f'overhead_{name}_p99_ms']:.2f}"
-
+    for r in rows:
         lines.append(
             f"| {r['n']} | {r['scale']:g} | {r['rate_hz']:.2f} | {r['late_p50_ms']:.2f} / {r['late_p99_ms']:.2f} "
-            f"| {pair('e2e')} | {pair('in')} | {pair('world')} | {pair('out')} | {r['ready_s']:.2f} "
-            f"| {rss('agent')} / {rss('world')} / {rss('launcher')} |"
+            f"| {pair(r, 'e2e')} | {pair(r, 'in')} | {pair(r, 'world')} | {pair(r, 'out')} | {r['ready_s']:.2f} "
+            f"| {rss(r, 'agent')} / {rss(r, 'world')} / {rss(r, 'launcher')} |"
         )
     return "\n".join(lines) + "\n\n(times in wall milliseconds unless marked; overhead = receive time - send stamp - configured delay)"
 

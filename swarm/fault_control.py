@@ -167,7 +167,7 @@ class FaultControl:
             except F.FaultError as exc:
                 log.error("scripted fault at t=%g (%s) failed: %s", fault.at or 0.0, fault.describe(), exc)
                 self.event("fault_failed", t=now, fault=fault.to_dict(), error=str(exc))
-        for ident, (fault, applied, owners) in list(self.active.items()):
+        for ident, (fault, applied, _owners) in list(self.active.items()):
             if fault.duration is not None and now >= applied + fault.duration:
                 if fault.owner == "launcher":
                     self._clear(ident, "duration over")

@@ -182,7 +182,7 @@ def test_the_compose_design_runs_with_an_external_launcher(processes: ProcessSpa
     with start_router() as (_, endpoint):
         launcher, nodes = start_like_compose(processes, out, endpoint, duration=2.0)
         assert launcher.wait(60) == 0, launcher.output()
-        for name, node in nodes.items():
+        for node in nodes.values():
             assert node.wait(30) == 0, node.output()
 
     manifest = json.loads((out / "manifest.json").read_text())

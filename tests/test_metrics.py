@@ -247,7 +247,7 @@ def write_run(path: Path, kind: str = "sim") -> None:
                 f.write(json.dumps(rec) + "\n")
     if kind == "emulation":
         with (path / "logs" / "world.jsonl").open("w") as f:
-            for k in range(4):
+            for _ in range(4):
                 f.write(json.dumps(msg("delivered", latency=0.01, t_delivered=1.01)) + "\n")
             f.write(json.dumps(msg("dropped", reason="loss")) + "\n")
 
