@@ -14,7 +14,7 @@ With ``--external`` it starts no process: the world, the target and the
 agents are started elsewhere (one container each in docker-compose.yml, or on
 other hosts) with ``--run-dir`` on a shared copy of the run directory, and the
 launcher only waits for their tokens, starts, stops and records the run
-(:class:`ExternalLauncher`).
+(:class:`swarm.external.ExternalLauncher`).
 """
 
 from __future__ import annotations
@@ -93,7 +93,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     sc = load(args.scenario, args.overrides)
     opts = options_from_args(args)
     run = rundir.create(sc, kind="emulation", mode="emulated", out=args.out)
-    launcher_class = ExternalLauncher if args.external else Launcher
+    if args.external:
+        from swarm.external import ExternalLauncher
+
+        launcher_class: type[Launcher] = ExternalLauncher
+    else:
+        launcher_class = Launcher
     launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet)
     code = launcher.run()
     print(run.path)
@@ -213,7 +218,7 @@ class Launcher:
             if dead:
                 for c in dead:
                     c.died_early = True
-                    log.error("%s %s before it was ready (output: %s)", c.name, _status(c), c.output)
+                    log.error("%s %s before it was ready (output: %s)", c.name, c.describe(), c.output)
                 return False
             if time.monotonic() > deadline:
                 with self._lock:
@@ -244,8 +249,8 @@ class Launcher:
                     and (code != 0 or sim_now < self.sc.duration - 0.1)
                 ):
                     c.died_early = True
-                    self._event("died", name=c.name, status=_status(c))
-                    log.error("%s %s during the run (output: %s)", c.name, _status(c), c.output)
+                    self._event("died", name=c.name, status=c.describe())
+                    log.error("%s %s during the run (output: %s)", c.name, c.describe(), c.output)
             if self.stop_requested:
                 status = f"stopped by {self.stop_requested}"
                 break
@@ -343,7 +348,7 @@ class Launcher:
                 _quietly(entity.undeclare)
         for c in self.children:
             if not c.killed_by and (c.died_early or c.poll() not in (0, None)):
-                print(f"swarm run: {_report(c)}", file=sys.stderr)
+                print(f"swarm run: {c.report()}", file=sys.stderr)
 
     def _exit_code(self, status: str) -> int:
         if status.startswith("stopped by SIGINT"):
@@ -466,137 +471,3 @@ def _quietly(fn: Callable[[], Any]) -> None:
         fn()
     except zenoh.ZError:
         pass
-
-
-# --------------------------------------------------------------------------
-# --external: processes started by someone else (docker compose, other hosts)
-
-
-def _status(c: Child | RemoteChild) -> str:
-    """How a process ended (or not): its exit status, or what its liveliness token says."""
-    return c.describe() if isinstance(c, RemoteChild) else describe_status(c.poll())
-
-
-def _report(c: Child | RemoteChild) -> str:
-    if isinstance(c, RemoteChild):
-        return f"{c.name} (external) {c.describe()}; see its own output"
-    return f"{c.name} (pid {c.pid}) {describe_status(c.poll())}; see {c.output}"
-
-
-class RemoteChild:
-    """A process of the run that this launcher did not start, known only by its liveliness token.
-
-    It has the parts of :class:`swarm.procs.Child` the launcher uses: ``poll()``
-    is None until the token has come and gone, then 0 (the exit status itself
-    is not known here: its container or host has it); ``wait`` waits for the
-    token to go; signals cannot reach it and are ignored (it stops on the
-    launcher's stop message, or when the launcher's own token goes).
-    """
-
-    pid = None
-    output = "its container's or host's output"
-
-    def __init__(self, name: str, role: str, ident: int | str) -> None:
-        self.name, self.role, self.ident = name, role, ident
-        self.started: float | None = None  # wall time its token appeared
-        self.stopped: float | None = None  # wall time its token went
-        self.died_early = False
-        self.killed_by = ""
-        self._gone = threading.Event()
-
-    def saw(self, alive: bool) -> None:
-        if alive and self.started is None:
-            self.started = time.time()
-        elif not alive and self.started is not None and not self._gone.is_set():
-            self.stopped = time.time()
-            self._gone.set()
-
-    def poll(self) -> int | None:
-        return 0 if self._gone.is_set() else None
-
-    def wait(self, timeout: float) -> int | None:
-        self._gone.wait(max(0.0, timeout))
-        return self.poll()
-
-    def signal_group(self, sig: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-    def describe(self) -> str:
-        if self.started is None:
-            return "never joined (no liveliness token)"
-        if not self._gone.is_set():
-            return "running (liveliness token present)"
-        return "left the run early (its liveliness token went)" if self.died_early else "left the run"
-
-    def manifest_entry(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "role": self.role,
-            "id": self.ident,
-            "pid": None,
-            "external": True,
-            "start": self.started,
-            "stop": self.stopped,
-            "exit_code": None,
-            "status": self.describe(),
-            "died_early": self.died_early,
-            "killed_by_fault": None,
-            "output": None,
-        }
-
-
-class ExternalLauncher(Launcher):
-    """``swarm run --external``: the launcher of a run whose processes someone else starts.
-
-    It makes the run directory (the processes read the resolved scenario and
-    the run id from it, so they need it on a shared volume or a copy), waits
-    for the liveliness token of the world, the target and every agent, sends
-    the start and the stop, and records what it saw: when each token came and
-    went.  A token that goes before the end of the run counts as a death.
-    Process faults (kill, pause, restart) need processes the launcher owns and
-    are refused; network faults work as usual.
-    """
-
-    children: list[RemoteChild]  # type: ignore[assignment]
-
-    def _spawn(self, endpoint: str) -> None:
-        specs: list[tuple[str, str, int | str]] = [("world", "world", "world"), ("target", "target", "target")]
-        specs += [(f"agent-{i}", "agent", i) for i in range(1, self.sc.n + 1)]
-        with self._lock:
-            for name, role, ident in specs:
-                child = RemoteChild(name, role, ident)
-                if self.keys.alive(role, ident) in self.alive:
-                    child.saw(True)
-                self.children.append(child)
-        self._event("expect", names=[name for name, _, _ in specs], endpoint=endpoint)
-        log.info(
-            "waiting for the world, the target and agents 1..%d: start each with --run-dir %s --connect %s",
-            self.sc.n, self.run_dir.path, endpoint,
-        )
-        self.run_dir.update(processes=[c.manifest_entry() for c in self.children])
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        super()._on_alive(sample)
-        key = str(sample.key_expr)
-        with self._lock:
-            for child in self.children:
-                if self.keys.alive(child.role, child.ident) == key:
-                    child.saw(sample.kind == zenoh.SampleKind.PUT)
-
-    def _not_here(self, agent: int) -> F.FaultError:
-        return F.FaultError(f"agent {agent} runs outside this launcher (--external): no kill, pause or restart")
-
-    def kill(self, agent: int, fault_id: str) -> None:
-        raise self._not_here(agent)
-
-    def pause(self, agent: int) -> None:
-        raise self._not_here(agent)
-
-    def resume(self, agent: int) -> None:
-        raise self._not_here(agent)
-
-    def restart(self, agent: int) -> None:
-        raise self._not_here(agent)

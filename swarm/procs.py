@@ -88,6 +88,13 @@ class Child:
             self._out.close()
             self._out = None
 
+    def describe(self) -> str:
+        """How it ended (or 'running')."""
+        return describe_status(self.poll())
+
+    def report(self) -> str:
+        return f"{self.name} (pid {self.pid}) {self.describe()}; see {self.output}"
+
     def manifest_entry(self) -> dict[str, Any]:
         code = self.poll()
         return {
