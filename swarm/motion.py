@@ -38,6 +38,29 @@ class TargetMotion:
             self._checkpoints.append(self._checkpoints[-1] + self._integral(a, a + SEGMENT))
         return self._checkpoints[k] + self._integral(k * SEGMENT, t)
 
+    def velocities(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`velocity` at every time of ``ts`` (N,), as (N, 3)."""
+        return np.asarray(self.velocity_expr(np.asarray(ts, dtype=float)), dtype=float).reshape(-1, 3)
+
+    def positions(self, ts: np.ndarray) -> np.ndarray:
+        """:meth:`position` at every time of ``ts`` (N,), as (N, 3), in one vectorised pass."""
+        ts = np.asarray(ts, dtype=float)
+        if ts.size == 0:
+            return np.zeros((0, 3))
+        if ts.min() < 0:
+            raise ValueError(f"target position asked for negative time {ts.min()}")
+        if self.velocity_expr.constant:
+            return self._checkpoints[0] + ts[:, None] * self.velocity(0.0)
+        self.position(float(ts.max()))  # extends the checkpoints to the last segment
+        ks = (ts // SEGMENT).astype(int)
+        a = ks * SEGMENT
+        half = 0.5 * (ts - a)
+        nodes = a[:, None] + half[:, None] * (_NODES + 1.0)
+        v = self.velocities(nodes.ravel()).reshape(len(ts), len(_NODES), 3)
+        integral = half[:, None] * np.einsum("j,njk->nk", _WEIGHTS, v)
+        integral[ts <= a] = 0.0
+        return np.asarray(self._checkpoints)[ks] + integral
+
     def _integral(self, a: float, b: float) -> np.ndarray:
         if b <= a:
             return np.zeros(3)

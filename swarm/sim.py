@@ -108,10 +108,26 @@ def simulate(
         tp, tv, ud = known(t)
         return L.control_all(p, tp, tv, adjacency(p, d), params) + ud
 
+    advance = _compiled_rk4(scenario, motion, dt) if mode == "continuous" else None
+
+    def rk4(p: np.ndarray, k: int, k_end: int) -> np.ndarray:
+        """The reference RK4 in numpy, step by step (laws the compiled kernel does not implement)."""
+        for m in range(k, k_end):
+            t, t_half, t_next = m * dt, m * dt + dt / 2, (m + 1) * dt
+            k1 = rhs(t, p)
+            k2 = rhs(t_half, p + dt / 2 * k1)
+            k3 = rhs(t_half, p + dt / 2 * k2)
+            k4 = rhs(t_next, p + dt * k3)
+            p = p + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if not np.all(np.isfinite(p)):
+                raise SimulationError(f"non-finite agent position at t = {t_next:.4f} s ({mode} mode, step {dt})")
+        return p
+
     p = scenario.positions.astype(float).copy()
     ts, ps, tps = [], [], []
     start = time.perf_counter()
-    for k in range(steps + 1):
+    k = 0
+    while True:
         t = k * dt
         if k % record_every == 0:
             tp, tv, ud = known(t)
@@ -126,21 +142,76 @@ def simulate(
             tp, tv, ud = known(t)
             u = L.control_all(p, tp, tv, adjacency(p, d), params)
             p = p + (u + ud) * dt
+            if not np.all(np.isfinite(p)):
+                raise SimulationError(f"non-finite agent position at t = {t + dt:.4f} s ({mode} mode, step {dt})")
+            k_next = k + 1
         else:
-            t_half, t_next = t + dt / 2, (k + 1) * dt
-            k1 = rhs(t, p)
-            k2 = rhs(t_half, p + dt / 2 * k1)
-            k3 = rhs(t_half, p + dt / 2 * k2)
-            k4 = rhs(t_next, p + dt * k3)
-            p = p + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        if not np.all(np.isfinite(p)):
-            raise SimulationError(f"non-finite agent position at t = {t + dt:.4f} s ({mode} mode, step {dt})")
-        if progress is not None and k % 500 == 0:
-            progress(t / duration)
+            # Up to the next recorded sample (or a block of steps) at once.
+            k_next = min(steps, (k // record_every + 1) * record_every, k + _Stages.CHUNK)
+            p = advance(p, k, k_next) if advance is not None else rk4(p, k, k_next)
+        if progress is not None and k // 500 != k_next // 500:
+            progress(k_next * dt / duration)
+        k = k_next
     wall = time.perf_counter() - start
     if progress is not None:
         progress(1.0)
     return SimResult(np.asarray(ts), np.asarray(ps), np.asarray(tps), wall, steps)
+
+
+class _Stages:
+    """The target's position and velocity and the disturbance at every RK4 stage
+    time (t_k, t_k + dt/2, t_{k+1}, ...), computed vectorised a chunk of steps at a time."""
+
+    CHUNK = 2000  # steps
+
+    def __init__(self, scenario: Scenario, motion: TargetMotion, dt: float) -> None:
+        self.scenario, self.motion, self.dt = scenario, motion, dt
+        self.first = -1  # first step of the chunk held
+        self.tp = self.tv = self.ud = np.zeros((0, 3))
+
+    def rows(self, k: int, k_end: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Rows for steps k..k_end: 2m for step k+m's start, 2m+1 for its midpoint."""
+        if not (0 <= self.first <= k and k_end <= self.first + self.CHUNK):
+            self._fill(k)
+        a, b = 2 * (k - self.first), 2 * (k_end - self.first) + 1
+        return self.tp[a:b], self.tv[a:b], self.ud[a:b]
+
+    def _fill(self, k: int) -> None:
+        steps = np.arange(k, k + self.CHUNK + 1)
+        ts = np.empty(2 * self.CHUNK + 1)
+        ts[0::2] = steps * self.dt  # the same floats as the numpy path's k * dt and k * dt + dt / 2
+        ts[1::2] = steps[:-1] * self.dt + self.dt / 2
+        self.first = k
+        self.tp = self.motion.positions(ts)
+        self.tv = self.motion.velocities(ts)
+        self.ud = np.zeros((len(ts), 3))
+        on = ts >= self.scenario.raw["disturbance"]["start"]
+        if on.any():
+            self.ud[on] = np.asarray(self.scenario.disturbance(ts[on]), dtype=float).reshape(-1, 3)
+
+
+def _compiled_rk4(
+    scenario: Scenario, motion: TargetMotion, dt: float
+) -> Callable[[np.ndarray, int, int], np.ndarray] | None:
+    """The compiled RK4 stepper (:mod:`swarm.rk4_kernel`) for this scenario's law, or None."""
+    from swarm import rk4_kernel
+
+    params = scenario.law
+    if not rk4_kernel.supports(params):
+        return None
+    stages = _Stages(scenario, motion, dt)
+    a, fallback, c = params._alpha, params._axis_fallback, rk4_kernel.law_constants(params)
+    d2 = scenario.comm_range * scenario.comm_range
+
+    def advance(p: np.ndarray, k: int, k_end: int) -> np.ndarray:
+        p = np.ascontiguousarray(p, dtype=float).copy()
+        tp, tv, ud = stages.rows(k, k_end)
+        done = rk4_kernel.rk4_block(p, dt, tp, tv, ud, a, fallback, c, d2)
+        if done < k_end - k:
+            raise SimulationError(f"non-finite agent position at t = {(k + done + 1) * dt:.4f} s (continuous mode, step {dt})")
+        return p
+
+    return advance
 
 
 def _record(
