@@ -126,7 +126,8 @@ class AgentProcess:
         sc = self.node.scenario
         # The first command is computed 50 ms (wall) before the epoch: see Node.run_periodic.
         ahead = 0.05 * float(sc.raw["time"]["scale"])
-        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead)
+        phase = float(sc.phase_offsets[cast(int, self.node.ident) - 1])
+        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead, phase=phase)
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None

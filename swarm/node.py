@@ -263,10 +263,12 @@ class Node:
         *,
         until: float,
         first_ahead: float = 0.0,
+        phase: float = 0.0,
     ) -> None:
         """Call ``step(now, k, late)`` at ``rate()`` Hz of simulated time until ``until``.
 
-        ``k`` is the tick's index on the time grid (``t / dt``), so a
+        Tick k is due at ``k dt + phase`` (``phase``: this process's clock
+        offset, time.phase). ``k`` is the tick's index on the time grid, so a
         restarted process continues the sequence numbers of the one it
         replaces.  A tick that comes due while the previous one is still
         running (or the process was paused) runs at once, and the ticks missed
@@ -281,9 +283,9 @@ class Node:
         assert self.clock is not None
         clock = self.clock
         dt = 1.0 / rate()
-        k = max(0, math.ceil(clock.now() / dt - 1e-9))
-        t_next = k * dt
-        if k == 0 and first_ahead > 0 and clock.now() < -first_ahead:
+        k = max(0, math.ceil((clock.now() - phase) / dt - 1e-9))
+        t_next = k * dt + phase
+        if k == 0 and phase == 0 and first_ahead > 0 and clock.now() < -first_ahead:
             clock.sleep_until(-first_ahead)
             if self.stopping.is_set():
                 return

@@ -40,6 +40,11 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, str]]] = {
         "duration": (20.0, "pos", "simulated seconds to run"),
         "control_rate": (50.0, "pos", "agents' control rate in Hz (zero-order hold between ticks)"),
         "scale": (1.0, "pos", "emulator only: simulated seconds per wall-clock second"),
+        "phase": (
+            "aligned", "choice:aligned|spread|random",
+            "agents' tick phases: aligned (all at k/f), spread (agent i at k/f + (i-1)/(n f)), random (seeded)",
+        ),
+        "phase_seed": (0, "int", "seed of the random tick phases (time.phase = random)"),
     },
     "law": {
         "alpha": ([1.0, 0.0, 0.0], "vec3", "normal of the target plane (normalised)"),
@@ -128,6 +133,21 @@ class Scenario:
     @property
     def control_dt(self) -> float:
         return 1.0 / float(self.raw["time"]["control_rate"])
+
+    @property
+    def phase_offsets(self) -> np.ndarray:
+        """Each agent's tick offset in [0, 1/f) seconds (time.phase): agent i ticks at k/f + offset[i-1].
+
+        Independent clocks, as real robots have them: ``spread`` staggers the
+        agents evenly over one period, ``random`` draws the offsets from
+        ``time.phase_seed``; ``aligned`` (all zero) is the paper's synchronous law.
+        """
+        dt, n, phase = self.control_dt, self.n, self.raw["time"]["phase"]
+        if phase == "spread":
+            return np.arange(n) * (dt / n)
+        if phase == "random":
+            return np.random.default_rng(self.raw["time"]["phase_seed"]).uniform(0.0, dt, n)
+        return np.zeros(n)
 
     @property
     def target_position0(self) -> np.ndarray:

@@ -123,6 +123,10 @@ def simulate(
                 raise SimulationError(f"non-finite agent position at t = {t_next:.4f} s ({mode} mode, step {dt})")
         return p
 
+    offsets = scenario.phase_offsets
+    if mode == "sampled" and offsets.any():
+        return _simulate_phased(scenario, offsets, known, sinks, target_sink, progress)
+
     p = scenario.positions.astype(float).copy()
     ts, ps, tps = [], [], []
     start = time.perf_counter()
@@ -152,6 +156,78 @@ def simulate(
         if progress is not None and k // 500 != k_next // 500:
             progress(k_next * dt / duration)
         k = k_next
+    wall = time.perf_counter() - start
+    if progress is not None:
+        progress(1.0)
+    return SimResult(np.asarray(ts), np.asarray(ps), np.asarray(tps), wall, steps)
+
+
+def _simulate_phased(
+    scenario: Scenario,
+    offsets: np.ndarray,
+    known: Callable[[float], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    sinks: list[Callable[[dict], None]] | None,
+    target_sink: Callable[[dict], None] | None,
+    progress: Progress | None,
+) -> SimResult:
+    """Sampled mode with independent tick phases (time.phase): agent i ticks at k dt + offsets[i].
+
+    The perfect-network version of the emulator.  At its tick an agent
+    publishes its phi^alpha, which reaches at once every agent within d at that
+    instant; then it computes u from the latest phi of every agent whose latest
+    message reached it, and holds u plus the disturbance at its tick until its
+    next tick, moving for the time that passed (as an emulated agent's body
+    does).  Before its first tick an agent stands still and has sent nothing.
+    Agents ticking at the same instant all publish before any computes, so
+    with every offset zero this is the aligned sampled mode.  Positions are
+    sampled on the grid k dt; each agent's tick record at its own tick time.
+    """
+    params, d, dt, n = scenario.law, scenario.comm_range, scenario.control_dt, scenario.n
+    steps = int(round(scenario.duration / dt))
+    anchor = scenario.positions.astype(float).copy()  # position at the agent's last tick
+    t_anchor = np.zeros(n)
+    velocity = np.zeros((n, 3))  # held u + u_d since the last tick
+    last_phi = np.zeros((n, 3))
+    reached = np.zeros((n, n), dtype=bool)  # reached[j, i]: j's latest phi reached i
+    order = np.argsort(offsets, kind="stable")
+    ts, ps, tps = [], [], []
+    start = time.perf_counter()
+
+    def at(s: float) -> np.ndarray:
+        return anchor + velocity * (s - t_anchor)[:, None]
+
+    for k in range(steps + 1):
+        t = k * dt
+        tp, tv, _ = known(t)
+        ts.append(t)
+        ps.append(at(t))
+        tps.append(tp.copy())
+        if target_sink is not None:
+            target_sink(target_record(t, tp, tv, k))
+        times = t + offsets[order]
+        for s in np.unique(times[times <= scenario.duration + 1e-9]):
+            group = order[times == s]
+            s = float(s)
+            p = at(s)
+            tp, tv, ud = known(s)
+            last_phi[group] = L.bearing(p[group], tp, params)[0]
+            diff = p[group][:, None, :] - p[None, :, :]
+            reached[group] = np.einsum("gjk,gjk->gj", diff, diff) <= d * d
+            reached[group, group] = False
+            hears = reached[:, group].T  # (g, n): whose latest message reached each of the group
+            nbr = np.argsort(~hears, axis=1, kind="stable")  # neighbours first, in id order
+            mask = np.take_along_axis(hears, nbr, axis=1)
+            out = L.control_batch(p[group], tp, tv, last_phi[nbr], mask, params, validate=False)
+            anchor[group], t_anchor[group] = p[group], s
+            velocity[group] = out.u + ud
+            if not np.all(np.isfinite(velocity[group])):
+                raise SimulationError(f"non-finite agent input at t = {s:.4f} s (sampled mode, phased ticks)")
+            if sinks is not None:
+                for row, i in enumerate(group):
+                    ids = [int(j) + 1 for j in nbr[row][: int(mask[row].sum())]]
+                    sinks[i](tick_record(s, k, p[i], out, row, ids, disturbance=ud, target_p=tp))
+        if progress is not None and k % 500 == 0:
+            progress(t / scenario.duration)
     wall = time.perf_counter() - start
     if progress is not None:
         progress(1.0)

@@ -1,0 +1,92 @@
+"""Independent clocks (time.phase): agents tick at k/f + their own offset.
+
+The offsets are pure functions of the scenario; the ideal sampled simulator
+honours them (a perfect-network version of the emulator), and with every
+offset zero it is exactly the aligned sampled mode; an emulated agent's ticks
+are due at its offset, checked on a real run.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+from harness import spawn
+
+from swarm import scenario, sim
+from swarm.accounting import check_run
+from swarm.data import load_run
+from swarm.logfile import iter_jsonl
+from swarm.motion import TargetMotion
+
+
+def test_spread_staggers_the_agents_evenly_over_one_period() -> None:
+    sc = scenario.load("paper-case2", ["time.phase=spread", "time.control_rate=40"])
+    np.testing.assert_allclose(sc.phase_offsets, [(i - 1) / (sc.n * 40.0) for i in range(1, sc.n + 1)], atol=1e-15)
+
+
+def test_random_phases_are_seeded_and_within_one_period() -> None:
+    def offsets(seed: int) -> np.ndarray:
+        return scenario.load("paper-case2", ["time.phase=random", f"time.phase_seed={seed}"]).phase_offsets
+
+    a, b, c = offsets(3), offsets(3), offsets(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert ((0 <= a) & (a < 1 / 50.0)).all() and len(set(a.tolist())) == len(a)
+
+
+def test_aligned_is_the_default_and_a_bad_phase_names_the_field() -> None:
+    assert not scenario.load("paper-case2").phase_offsets.any()
+    with pytest.raises(scenario.ScenarioError, match=r"time\.phase"):
+        scenario.load("quick", ["time.phase=sideways"])
+
+
+def known_for(sc: scenario.Scenario):  # the simulator's target state and disturbance at t
+    motion = TargetMotion(sc.target_position0, sc.target_velocity)
+    return lambda t: (motion.position(t), motion.velocity(t), sc.disturbance_at(t))
+
+
+@pytest.mark.parametrize("name", ["paper-case1", "paper-case2"])
+def test_the_phased_simulation_with_zero_offsets_is_the_aligned_one(name: str) -> None:
+    sc = scenario.load(name, ["sim.mode=sampled", "time.duration=6", "disturbance.start=3"])
+    aligned = sim.simulate(sc)
+    phased = sim._simulate_phased(sc, np.zeros(sc.n), known_for(sc), None, None, None)
+    np.testing.assert_array_equal(aligned.t, phased.t)
+    # Same law, same neighbours; the body moves by u (t - t_last) instead of u dt: rounding only.
+    np.testing.assert_allclose(phased.p, aligned.p, rtol=0, atol=1e-12)
+
+
+def test_spread_agents_tick_at_their_offsets_and_still_circle_apart(tmp_path) -> None:
+    sc = scenario.load("paper-case2", ["sim.mode=sampled", "time.phase=spread", "time.duration=12"])
+    records: dict[int, list[dict]] = {i: [] for i in range(1, sc.n + 1)}
+    run, result = sim.simulate_to_dir(sc, tmp_path / "run")
+    for i in records:
+        records[i] = [r for r in iter_jsonl(run.agent_log(i)) if r["kind"] == "tick"]
+        t = np.array([r["t"] for r in records[i]])
+        k = np.array([r["k"] for r in records[i]])
+        np.testing.assert_allclose(t, k * sc.control_dt + sc.phase_offsets[i - 1], rtol=0, atol=1e-12)
+        assert len(t) == int(np.floor((sc.duration - sc.phase_offsets[i - 1]) / sc.control_dt + 1e-9)) + 1
+    # The paper's outcome for case 2 holds with staggered clocks: on the circle, no pair under delta0.
+    radius = np.linalg.norm(result.p - result.target_p[:, None, :], axis=2) - sc.law.rho
+    assert np.abs(radius[-1]).max() < 0.07  # the aligned run's steady offset from the zero-order hold is 0.062 m
+    d = np.linalg.norm(result.p[:, :, None] - result.p[:, None, :], axis=3) + np.eye(sc.n) * 9
+    assert d.min() > float(sc.raw["law"]["delta0"])
+
+
+@pytest.mark.e2e
+def test_emulated_agents_tick_at_their_own_phase(tmp_path) -> None:
+    out = tmp_path / "spread"
+    args = [sys.executable, "-m", "swarm", "run", "quick", "--quiet", "--out", str(out),
+            "--set", "time.phase=spread", "--set", "time.duration=1.5", "--set", "time.scale=2"]
+    with spawn(args, name="swarm-run-spread", log_dir=tmp_path / "output") as proc:
+        assert proc.wait(120) == 0, proc.output()
+    sc = scenario.load(out / "scenario.toml")
+    assert sc.phase_offsets.any()
+    for i in range(1, sc.n + 1):
+        ticks = [r for r in iter_jsonl(out / "logs" / f"agent-{i}.jsonl") if r["kind"] == "tick"]
+        assert len(ticks) > 30
+        due = np.array([r["t"] - r["late"] for r in ticks])  # when each tick was scheduled
+        k = np.array([r["k"] for r in ticks])
+        np.testing.assert_allclose(due, k * sc.control_dt + sc.phase_offsets[i - 1], rtol=0, atol=1e-9)
+    assert check_run(load_run(out)).ok
