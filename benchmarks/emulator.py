@@ -1,26 +1,27 @@
-"""Benchmark the emulator: control rate, lateness, relay overhead, start-up time, memory.
+"""Benchmark the emulator against its floor, measured in the same invocation.
 
-For each n it runs ``swarm run`` (paper-case2's law, agents placed at random
-to satisfy Assumption 1, 50 Hz, a configured link delay) as a real
-subprocess, samples every process's memory while it runs, then reads the
-run's logs:
+For each configuration it runs ``swarm run`` (paper-case2's law, n agents
+placed at random, 10 s, a 20 ms link delay, time.scale 1) as a real
+subprocess, then the floor swarm (benchmarks/floor_swarm.py: the same shape,
+router and transport, none of the logic) with the same n, rate, phases and
+the copies per message the real world made. From the run's logs:
 
-* achieved control rate: ticks per simulated second, per agent (median over agents);
-* tick lateness: how late each tick started, wall milliseconds (p50/p99 over all ticks);
-* relay overhead beyond the configured delay, end to end: receiver's t_recv -
-  sender's t_sent - configured delay, from the agents' rx lists, and its three
-  legs: agent -> world, the world's queue (publish time - due time), world -> agent;
-* time from command to all-ready (every liveliness token seen), from the manifest;
-* memory per process: resident set (RSS) and unique set (USS), median per role.
+* CPU per agent tick: the agents' process CPU (every thread, Zenoh's too:
+  the ``cpu`` of each process's start and stop events) over the ticks run;
+* world CPU and launcher CPU (the router runs inside the launcher), in cores;
+* ticks on time: started within 10 % of the period;
+* relay overhead beyond the configured delay: receive time - send stamp -
+  delay, from the agents' rx lists (p50 / p99, wall ms); the floor's is its
+  whole relay latency (it has no delay);
+* copies per second delivered; the ``swarm check`` result; log bytes per
+  agent-second; all-ready time; RSS per agent.
 
-Beside it, the floor: raw Zenoh one-hop latency between two processes through
-a router on loopback (benchmarks/zenoh_floor.py); the agent -> world -> agent
-path is two such hops.
+Each swarm figure is shown with the floor's and their ratio.
 
-    python -m benchmarks.emulator                 # n = 3, 10, 30; markdown table
-    python -m benchmarks.emulator --n 3 10 --duration 5 --json out.json
+    python -m benchmarks.emulator                           # the README's table: the configurations below
+    python -m benchmarks.emulator --only n10 n30 --duration 5 --json out.json
 
-Run it on an otherwise idle machine; on shared machines quote medians.
+Run it on an otherwise idle machine; on shared machines quote ratios.
 """
 
 from __future__ import annotations
@@ -31,51 +32,79 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import psutil
 
+from benchmarks import floor_swarm
+from swarm.accounting import check_run
 from swarm.data import load_run
 from swarm.logfile import iter_jsonl
 
 
-def run_once(
-    n: int, duration: float, delay: float, rate: float, workdir: Path, *, comm_range: float, scale: float
-) -> dict[str, Any]:
-    out = workdir / f"n{n}-scale{scale:g}"
+@dataclass(frozen=True)
+class Config:
+    name: str
+    n: int
+    rate: float = 50.0
+    phase: str = "aligned"
+    comm_range: float = 0.5  # the paper's d; "dense" puts every pair in range
+
+    def sets(self) -> list[str]:
+        return [f"agents.count={self.n}", f"time.control_rate={self.rate}", f"time.phase={self.phase}",
+                f"law.d={self.comm_range}"]
+
+
+# The issue's sizes. n = 50 and up need law.delta 0.05 / delta0 0.1 to satisfy the delta condition at random placement.
+CONFIGS = [
+    Config("n10", 10),
+    Config("n30", 30),
+    Config("n50-spread", 50, phase="spread"),
+    Config("n100-20Hz-spread", 100, rate=20.0, phase="spread"),
+    Config("n30-dense", 30, comm_range=100.0),
+]
+
+
+def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale: float = 1.0) -> dict[str, Any]:
+    out = workdir / cfg.name
     cmd = [
         sys.executable, "-m", "swarm", "run", "paper-case2", "--quiet", "--out", str(out),
-        "--set", "agents.positions=[]", "--set", f"agents.count={n}", "--set", f"time.duration={duration}",
-        "--set", f"time.control_rate={rate}", "--set", f"network.delay={delay}",
-        "--set", f"law.d={comm_range}", "--set", f"time.scale={scale}",
+        "--set", "agents.positions=[]", "--set", f"time.duration={duration}", "--set", f"network.delay={delay}",
+        "--set", f"time.scale={scale}", "--set", "law.delta=0.05", "--set", "law.delta0=0.1",
     ]
+    for s in cfg.sets():
+        cmd += ["--set", s]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    memory: dict[str, list[tuple[float, float]]] = {}
+    memory: dict[str, list[float]] = {}
+    launcher_cpu = 0.0
     try:
         parent = psutil.Process(launcher.pid)
         while launcher.poll() is None:
             time.sleep(0.5)
             try:
                 procs = [parent, *parent.children(recursive=True)]
+                t = parent.cpu_times()
+                launcher_cpu = t.user + t.system
             except psutil.NoSuchProcess:
                 break
             for p in procs:
                 try:
-                    info = p.memory_full_info()
+                    rss = p.memory_info().rss / 2**20
                     role = _role(p.cmdline())
                 except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                     continue
-                memory.setdefault(role, []).append((info.rss / 2**20, info.uss / 2**20))
+                memory.setdefault(role, []).append(rss)
         _, err = launcher.communicate(timeout=60)
     finally:
         if launcher.poll() is None:
             launcher.kill()
             launcher.wait()
     if launcher.returncode != 0:
-        raise RuntimeError(f"swarm run (n={n}) exited {launcher.returncode}: {err.decode()[-2000:]}")
-    return summarise(out, n, duration, delay, rate, memory)
+        raise RuntimeError(f"swarm run ({cfg.name}) exited {launcher.returncode}: {err.decode()[-2000:]}")
+    return summarise(out, cfg, duration, delay, memory, launcher_cpu)
 
 
 def _role(cmdline: list[str]) -> str:
@@ -85,125 +114,111 @@ def _role(cmdline: list[str]) -> str:
     return "launcher"
 
 
-def summarise(out: Path, n: int, duration: float, delay: float, rate: float, memory: dict) -> dict[str, Any]:
+def _cpu(events: list[dict[str, Any]], source: str) -> float:
+    """CPU seconds between a process's start and stop events."""
+    cpu = {e["event"]: e.get("cpu") for e in events if e.get("source") == source and e["event"] in ("start", "stop")}
+    return float(cpu["stop"] - cpu["start"]) if None not in (cpu.get("start"), cpu.get("stop")) else float("nan")
+
+
+def pct(x: Any, q: float) -> float:
+    x = np.asarray(x, dtype=float)
+    return float(np.percentile(x, q)) if len(x) else float("nan")
+
+
+def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dict, launcher_cpu: float) -> dict[str, Any]:
     data = load_run(out)
     scale = float(data.scenario["time"]["scale"])
-    # Ticks per simulated second over each agent's own span of ticks.
-    rates = [(len(a.t) - 1) / (a.t[-1] - a.t[0]) for a in data.agents.values() if len(a.t) > 1]
-    late_ms = np.concatenate([a.late for a in data.agents.values()]) / scale * 1000
-    # The three legs of every relayed phi copy, in wall ms: agent -> world (the world's receive
-    # time minus the sender's stamp), the world's own delay beyond the sampled one (publish time
-    # minus due time), world -> receiving agent (its receive time minus the world's publish time).
-    sent = {(r["src"], r["seq"]): r for r in iter_jsonl(out / "logs" / "world.jsonl") if r.get("kind") == "sent"}
-    copies = {(m["src"], m["seq"], m["dst"]): m for m in data.messages if m.get("outcome") == "delivered" and m["type"] == "phi"}
-    e2e, leg_in, leg_world, leg_out = [], [], [], []
-    for j, a in data.agents.items():
-        for rec in a.records:
-            for src, seq, t_sent, t_recv in rec.get("rx", []):
-                e2e.append(t_recv - t_sent - delay)
-                s, m = sent.get((src, seq)), copies.get((src, seq, j))
-                if s is not None and m is not None:
-                    leg_in.append(s["t_recv"] - t_sent)
-                    leg_world.append(m["overhead"])
-                    leg_out.append(t_recv - m["t_delivered"])
-
-    def ms(x: list[float]) -> np.ndarray:
-        return np.asarray(x) / scale * 1000
-
-    def pct(x: np.ndarray, q: float) -> float:
-        return float(np.percentile(x, q)) if len(x) else float("nan")
-
-    row: dict[str, Any] = {
-        "n": n,
-        "scale": scale,
-        "rate_hz": float(np.median(rates)) * 1.0,
-        "rate_target_hz": rate,
-        "late_p50_ms": pct(late_ms, 50),
-        "late_p99_ms": pct(late_ms, 99),
-        "deliveries": len(e2e),
+    wall = duration / scale
+    ticks = sum(len(a.t) for a in data.agents.values())
+    late = np.concatenate([a.late for a in data.agents.values()])
+    agents_cpu = sum(_cpu(data.events, f"agent-{i}") for i in data.agents)
+    overhead = [t_recv - t_sent - delay for a in data.agents.values() for rec in a.records
+                for _, _, t_sent, t_recv in rec.get("rx", [])]
+    sent = sum(1 for m in iter_jsonl(out / "logs" / "world.jsonl") if m.get("kind") == "sent" and m.get("type") == "phi")
+    copies = [m for m in data.messages if m.get("type") == "phi"]
+    delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
+    report = check_run(data)
+    log_bytes = sum(f.stat().st_size for f in (out / "logs").glob("*.jsonl"))
+    return {
+        "config": cfg.name, "n": cfg.n, "rate": cfg.rate, "phase": cfg.phase, "scale": scale,
+        "cpu_per_tick_ms": 1e3 * agents_cpu / ticks,
+        "world_cores": _cpu(data.events, "world") / wall,
+        "launcher_cores": launcher_cpu / wall,
+        "on_time": float(np.mean(late <= 0.1 / cfg.rate)),
+        "overhead_p50_ms": pct(overhead, 50) / scale * 1e3,
+        "overhead_p99_ms": pct(overhead, 99) / scale * 1e3,
+        "copies_per_s": delivered / wall,
+        "fanout": len(copies) / sent if sent else 0.0,
+        "check": "balanced" if report.ok else f"{report.n_unexplained()} unexplained",
+        "log_kb_per_agent_s": log_bytes / 1e3 / (cfg.n * duration),
         "ready_s": float(data.manifest.get("ready_after", float("nan"))),
-        "memory_mib": {
-            role: {"rss": float(np.median([m[0] for m in v])), "uss": float(np.median([m[1] for m in v]))}
-            for role, v in sorted(memory.items())
-        },
+        "rss_agent_mib": float(np.median(memory.get("agent", [float("nan")]))),
     }
-    for name, values in (("e2e", e2e), ("in", leg_in), ("world", leg_world), ("out", leg_out)):
-        row[f"overhead_{name}_p50_ms"] = pct(ms(values), 50)
-        row[f"overhead_{name}_p99_ms"] = pct(ms(values), 99)
-    return row
 
 
-def floor() -> dict[str, Any] | None:
-    """Raw Zenoh one-hop latency through a router (benchmarks/zenoh_floor.py), or None if it fails."""
-    with tempfile.NamedTemporaryFile(suffix=".json") as f:
-        proc = subprocess.run(
-            [sys.executable, "-m", "benchmarks.zenoh_floor", "--topology", "router", "--json", f.name],
-            capture_output=True, timeout=120,
-        )
-        if proc.returncode != 0:
-            return None
-        text = Path(f.name).read_text() or proc.stdout.decode()
-    try:
-        return json.loads(text)
-    except ValueError:
-        return None
+def floor(cfg: Config, duration: float, fanout: float, workdir: Path) -> dict[str, Any]:
+    folder = workdir / f"{cfg.name}-floor"
+    folder.mkdir()
+    return floor_swarm.run(cfg.n, cfg.rate, duration, cfg.phase, max(1, round(fanout)), folder)
 
 
-def table(rows: list[dict[str, Any]]) -> str:
-    lines = [
-        "| n | scale | achieved rate (Hz, sim) | tick lateness p50 / p99 | relay overhead beyond the delay, "
-        "end to end p50 / p99 | of which agent -> world | world queue | world -> agent | all-ready (s) "
-        "| RSS agent / world / launcher (MiB) |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    def rss(r: dict[str, Any], role: str) -> str:
-        mem = r["memory_mib"]
-        return f"{mem[role]['rss']:.0f}" if role in mem else "-"
+ROWS = [  # (label, key, format, lower is better)
+    ("CPU per agent tick (ms)", "cpu_per_tick_ms", "{:.3f}", True),
+    ("world CPU (cores)", "world_cores", "{:.3f}", True),
+    ("launcher + router CPU (cores)", "launcher_cores", "{:.3f}", True),
+    ("ticks on time", "on_time", "{:.1%}", False),
+    ("relay overhead p50 (ms)", "overhead_p50_ms", "{:.2f}", True),
+    ("relay overhead p99 (ms)", "overhead_p99_ms", "{:.2f}", True),
+    ("copies/s delivered", "copies_per_s", "{:.0f}", False),
+]
 
-    def pair(r: dict[str, Any], name: str) -> str:
-        return f"{r[f'overhead_{name}_p50_ms']:.2f} / {r[f'overhead_{name}_p99_ms']:.2f}"
 
-    for r in rows:
-        lines.append(
-            f"| {r['n']} | {r['scale']:g} | {r['rate_hz']:.2f} | {r['late_p50_ms']:.2f} / {r['late_p99_ms']:.2f} "
-            f"| {pair(r, 'e2e')} | {pair(r, 'in')} | {pair(r, 'world')} | {pair(r, 'out')} | {r['ready_s']:.2f} "
-            f"| {rss(r, 'agent')} / {rss(r, 'world')} / {rss(r, 'launcher')} |"
-        )
-    return "\n".join(lines) + "\n\n(times in wall milliseconds unless marked; overhead = receive time - send stamp - configured delay)"
+def table(results: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> str:
+    head = "| | " + " | ".join(r["config"] for r, _ in results) + " |"
+    lines = [head, "|---|" + "---:|" * len(results)]
+    floor_keys = {"overhead_p50_ms": "relay_p50_ms", "overhead_p99_ms": "relay_p99_ms", "launcher_cores": "router_cores"}
+    for label, key, fmt, _ in ROWS:
+        cells = []
+        for swarm, base in results:
+            v = swarm[key]
+            cell = fmt.format(v)
+            if base is not None:
+                b = base[floor_keys.get(key, key)]
+                ratio = v / b if b else float("nan")
+                cell += f" / {fmt.format(b)} ({ratio:.2f}x)"
+            cells.append(cell)
+        lines.append(f"| {label}: swarm / floor (ratio) | " + " | ".join(cells) + " |")
+    for label, key, fmt in (("swarm check", "check", "{}"), ("log KB per agent-second", "log_kb_per_agent_s", "{:.1f}"),
+                            ("copies per message", "fanout", "{:.2f}"), ("all-ready (s)", "ready_s", "{:.2f}"),
+                            ("RSS per agent (MiB)", "rss_agent_mib", "{:.0f}")):
+        lines.append(f"| {label} | " + " | ".join(fmt.format(r[key]) for r, _ in results) + " |")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--n", type=int, nargs="+", default=[3, 10, 30], help="swarm sizes (default 3 10 30)")
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.emulator", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--only", nargs="+", metavar="CONFIG", choices=[c.name for c in CONFIGS],
+                        help=f"configurations to run (default all: {' '.join(c.name for c in CONFIGS)})")
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
     parser.add_argument("--delay", type=float, default=0.02, help="configured link delay in s (default 0.02)")
-    parser.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default 50)")
-    parser.add_argument(
-        "--range", dest="comm_range", type=float, default=10.0,
-        help="communication range d in m (default 10: every pair in range, the world's worst case)",
-    )
-    parser.add_argument("--scale", type=float, nargs="+", default=[1.0], help="time scales to run each n at (default 1)")
-    parser.add_argument("--no-floor", action="store_true", help="skip the raw Zenoh latency floor")
+    parser.add_argument("--no-floor", action="store_true", help="skip the floor swarm")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args(argv)
-    rows = []
+    configs = [c for c in CONFIGS if not args.only or c.name in args.only]
+    results = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n in args.n:
-            for scale in args.scale:
-                print(f"n = {n}, time.scale = {scale:g} ...", file=sys.stderr, flush=True)
-                rows.append(
-                    run_once(n, args.duration, args.delay, args.rate, Path(tmp), comm_range=args.comm_range, scale=scale)
-                )
-    print(table(rows))
-    base = None if args.no_floor else floor()
-    if base is not None:
-        for b in base:
-            print(
-                f"\nFloor: raw Zenoh one hop {b['path']} between two processes: median {b['median_us']:.0f} us, "
-                f"p99 {b['p99_us']:.0f} us; the relay path agent -> world -> agent is two such hops."
-            )
+        for cfg in configs:
+            print(f"{cfg.name}: swarm ...", file=sys.stderr, flush=True)
+            swarm = run_once(cfg, args.duration, args.delay, Path(tmp))
+            base = None
+            if not args.no_floor:
+                print(f"{cfg.name}: floor (fan-out {swarm['fanout']:.1f}) ...", file=sys.stderr, flush=True)
+                base = floor(cfg, args.duration, swarm["fanout"], Path(tmp))
+            results.append((swarm, base))
+    print(table(results))
     if args.json:
-        args.json.write_text(json.dumps({"runs": rows, "floor": base}, indent=2))
+        args.json.write_text(json.dumps([{"swarm": s, "floor": f} for s, f in results], indent=2))
     return 0
 
 

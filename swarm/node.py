@@ -205,7 +205,9 @@ class Node:
                 if not self._wait_start():
                     status = 0 if self.stopping.is_set() else 3
                 else:
-                    self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid())
+                    # CPU seconds of the whole process (Zenoh's threads too), for the overload check and benchmarks.
+                    self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid(),
+                               cpu=time.process_time())
                     body()
                 self._shut_down()
         finally:
@@ -228,7 +230,7 @@ class Node:
                     break
                 except RuntimeError:  # "Already borrowed": its callback is still running on a Zenoh thread
                     time.sleep(0.01)
-        self.event("stop", reason=self.stop_reason, malformed=dict(self.malformed))
+        self.event("stop", reason=self.stop_reason, malformed=dict(self.malformed), cpu=time.process_time())
 
     def _wait_start(self) -> bool:
         deadline = time.monotonic() + START_TIMEOUT

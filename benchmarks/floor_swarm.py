@@ -1,0 +1,209 @@
+"""The floor under the emulator: a swarm with its shape and transport, and none of its logic.
+
+Same Zenoh set-up as ``swarm run`` (a router inside this process on a free
+loopback port, configured by swarm.transport; each child opens one session
+connected to it), the same process layout (one process per agent, one world)
+and the same traffic:
+
+* each floor agent wakes at ``rate`` Hz on one shared epoch (or at its
+  time.phase offset, ``--phase spread``), puts one message of a real agent's
+  size on its own key, and takes every delivery in a Python callback that
+  only appends the bytes;
+* the floor world subscribes to every agent's key and republishes each
+  message at once to ``--fanout`` recipients (the next agents by id), a real
+  world's copies per message at the paper's density.
+
+No law, no decoding, no delay queue, no logs. What it costs is what Python
+and Zenoh cost for this shape on this machine: the emulator's figures are
+read as ratios to it, measured in the same invocation
+(``python -m benchmarks.emulator``).
+
+    python -m benchmarks.floor_swarm --n 30 --rate 50 --duration 10 [--phase spread] [--fanout 4]
+
+Prints one JSON object: CPU per agent tick, world and router CPU, ticks on
+time (started within 10 % of the period), relay latency p50/p99 (send stamp
+to the receiver's callback, wall ms), copies per second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import psutil
+
+from swarm.clock import SimClock
+from swarm.transport import TransportOptions, open_session, start_router
+
+PREFIX = "floor"
+PAYLOAD = 120  # bytes: a real agent's phi message is about this size
+STAMP = struct.Struct("<iqd")  # sender, tick, wall time sent
+
+
+def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float, phase: float, out: Path) -> None:
+    """One floor agent: a put per tick; each delivery's bytes and receive time appended in the callback."""
+    received: list[tuple[bytes, float]] = []
+    lateness: list[float] = []
+    with open_session(TransportOptions(connect=(endpoint,))) as session:
+        sub = session.declare_subscriber(f"{PREFIX}/deliver/{i}",
+                                         lambda s: received.append((s.payload.to_bytes(), time.time())))
+        pub = session.declare_publisher(f"{PREFIX}/agent/{i}")
+        token = session.liveliness().declare_token(f"{PREFIX}/alive/{i}")
+        clock = SimClock(wait_epoch(epoch_file))
+        dt = 1.0 / rate
+        cpu0 = time.process_time()
+        k = 0
+        while k * dt + phase <= duration:
+            due = k * dt + phase
+            clock.sleep_until(due)
+            lateness.append(clock.now() - due)
+            pub.put(STAMP.pack(i, k, time.time()).ljust(PAYLOAD, b"\0"))
+            k += 1
+        cpu = time.process_time() - cpu0
+        time.sleep(0.3)  # the last copies in flight
+        sub.undeclare()
+        pub.undeclare()
+        token.undeclare()
+    latencies = [t_recv - STAMP.unpack_from(b)[2] for b, t_recv in received]
+    out.write_text(json.dumps({"ticks": k, "cpu": cpu, "late": lateness, "latency": latencies}))
+
+
+def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float, out: Path) -> None:
+    """The floor world: every message republished at once to the next ``fanout`` agents."""
+    copies = 0
+    lock = threading.Lock()
+    with open_session(TransportOptions(connect=(endpoint,))) as session:
+        pubs = {j: session.declare_publisher(f"{PREFIX}/deliver/{j}") for j in range(1, n + 1)}
+
+        def relay(sample: Any) -> None:
+            nonlocal copies
+            data = sample.payload.to_bytes()
+            src = STAMP.unpack_from(data)[0]
+            for step in range(1, fanout + 1):
+                pubs[(src - 1 + step) % n + 1].put(data)
+            with lock:
+                copies += fanout
+
+        sub = session.declare_subscriber(f"{PREFIX}/agent/*", relay)
+        token = session.liveliness().declare_token(f"{PREFIX}/alive/world")
+        epoch = wait_epoch(epoch_file)
+        cpu0 = time.process_time()
+        time.sleep(max(0.0, epoch - time.time()) + duration + 0.5)
+        cpu = time.process_time() - cpu0
+        sub.undeclare()
+        token.undeclare()
+        for p in pubs.values():
+            p.undeclare()
+    out.write_text(json.dumps({"cpu": cpu, "copies": copies}))
+
+
+def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path) -> dict[str, Any]:
+    me = [sys.executable, "-m", "benchmarks.floor_swarm"]
+    fanout = min(fanout, n - 1)
+    with start_router() as (session, endpoint):
+        alive: set[str] = set()
+        ready = threading.Event()
+
+        def on_token(sample: Any) -> None:
+            alive.add(str(sample.key_expr))
+            if len(alive) == n + 1:
+                ready.set()
+
+        watcher = session.liveliness().declare_subscriber(f"{PREFIX}/alive/**", on_token)
+        router = psutil.Process()
+        epoch_file = workdir / "epoch"
+        procs = []
+        try:
+            start = time.time()
+            procs.append(subprocess.Popen([*me, "--role", "world", "--endpoint", endpoint, "--n", str(n),
+                                           "--fanout", str(fanout), "--duration", str(duration),
+                                           "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file)],
+                                          start_new_session=True))
+            for i in range(1, n + 1):
+                offset = (i - 1) / (n * rate) if phase == "spread" else 0.0
+                procs.append(subprocess.Popen([*me, "--role", "agent", "--id", str(i), "--endpoint",
+                                               endpoint, "--rate", str(rate), "--duration", str(duration),
+                                               "--phase-offset", str(offset), "--epoch-file", str(epoch_file),
+                                               "--out", str(workdir / f"agent-{i}.json")], start_new_session=True))
+            if not ready.wait(120):
+                raise RuntimeError(f"floor swarm: only {len(alive)} of {n + 1} processes came up")
+            ready_after = time.time() - start
+            epoch = time.time() + 0.5
+            epoch_file.write_text(repr(epoch))
+            cpu0 = router.cpu_times()
+            for p in procs:
+                p.wait(timeout=duration + 60)
+            cpu1 = router.cpu_times()
+        finally:
+            watcher.undeclare()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+    agents = [json.loads((workdir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
+    w = json.loads((workdir / "world.json").read_text())
+    ticks = sum(a["ticks"] for a in agents)
+    late = np.concatenate([a["late"] for a in agents])
+    latency = np.concatenate([a["latency"] for a in agents]) * 1e3
+    return {
+        "n": n, "rate": rate, "phase": phase, "fanout": fanout, "duration": duration,
+        "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
+        "agents_cores": sum(a["cpu"] for a in agents) / duration,
+        "world_cores": w["cpu"] / duration,
+        "router_cores": (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / duration,
+        "on_time": float(np.mean(late <= 0.1 / rate)),
+        "relay_p50_ms": float(np.percentile(latency, 50)) if len(latency) else float("nan"),
+        "relay_p99_ms": float(np.percentile(latency, 99)) if len(latency) else float("nan"),
+        "copies_per_s": w["copies"] / duration,
+        "ready_s": ready_after,
+    }
+
+
+def wait_epoch(path: Path, timeout: float = 120.0) -> float:
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if path.exists() and path.read_text():
+            return float(path.read_text())
+        time.sleep(0.01)
+    raise SystemExit("floor swarm: no epoch")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.floor_swarm", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--n", type=int, default=30, help="agents (default 30)")
+    parser.add_argument("--rate", type=float, default=50.0, help="ticks per second (default 50)")
+    parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    parser.add_argument("--phase", choices=["aligned", "spread"], default="aligned", help="tick phases (default aligned)")
+    parser.add_argument("--fanout", type=int, default=4, help="copies the world makes of each message (default 4)")
+    parser.add_argument("--role", choices=["agent", "world"], help=argparse.SUPPRESS)
+    parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--endpoint", help=argparse.SUPPRESS)
+    parser.add_argument("--phase-offset", type=float, default=0.0, help=argparse.SUPPRESS)
+    parser.add_argument("--epoch-file", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.role == "agent":
+        agent(args.id, args.endpoint, args.epoch_file, args.rate, args.duration, args.phase_offset, args.out)
+        return 0
+    if args.role == "world":
+        world(args.n, args.endpoint, args.fanout, args.epoch_file, args.duration, args.out)
+        return 0
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp))))
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONDONTWRITEBYTECODE", "1")
+    sys.exit(main())
