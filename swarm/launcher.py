@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import json
 import logging
 import queue
@@ -42,6 +43,7 @@ from swarm import messages as M
 from swarm import rundir
 from swarm.fault_control import FaultControl
 from swarm.logfile import JsonlWriter
+from swarm.overload import Overload, TickMonitor
 from swarm.procs import Child, describe_status, stop_all
 from swarm.scenario import Scenario, load
 from swarm.transport import (
@@ -140,6 +142,7 @@ class Launcher:
         self.fault_requests: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
         self.fault_control: FaultControl | None = None
         self.clock: tuple[float, float] | None = None  # (epoch, scale) once started
+        self._cpu_at_start = (0.0, 0.0)  # (machine busy, this run's) CPU seconds at the start
 
     # -- the whole run -------------------------------------------------------
     def run(self) -> int:
@@ -233,10 +236,13 @@ class Launcher:
         start = M.encode(M.StartMsg(src="launcher", seq=0, t=0.0, epoch=epoch, scale=scale))
         self.control.put(start)
         self._event("start", epoch=epoch, scale=scale)
+        for c in self.children:
+            c.sample_cpu()
+        self._cpu_at_start = (_busy_cpu(), self._own_cpu())  # the machine's and this run's, from here on
         self.run_dir.update(epoch=epoch, scale=scale)
         self.clock = (epoch, scale)
         end_wall = epoch + (self.sc.duration + 1.0) / scale  # the world lingers 0.5 s for in-flight copies
-        last_print = 0.0
+        last_print = last_cpu = 0.0
         status = "finished"
         while True:
             now = time.time()
@@ -257,6 +263,10 @@ class Launcher:
             if all(c.poll() is not None for c in self.children) or now >= end_wall:
                 break
             self._serve_faults()
+            if now - last_cpu >= 1.0:  # a running child's CPU (the OS adds it to ours once it has exited)
+                for c in self.children:
+                    c.sample_cpu()
+                last_cpu = now
             if self.show_status and now - last_print >= (0.25 if sys.stderr.isatty() else 2.0):
                 self._print_status((now - epoch) * scale)
                 last_print = now
@@ -339,6 +349,7 @@ class Launcher:
             finished=time.time(),
             processes=[c.manifest_entry() for c in self.children],
         )
+        self._record_load()
         self._event("finish", status=status, failed=died)
         self.events.close()
         for sub in getattr(self, "_subs", []):
@@ -349,6 +360,32 @@ class Launcher:
         for c in self.children:
             if not c.killed_by and (c.died_early or c.poll() not in (0, None)):
                 print(f"swarm run: {c.report()}", file=sys.stderr)
+
+    def _record_load(self) -> None:
+        """Whether the host kept up, in the manifest (``load``) and, if it did not, on stderr."""
+        if self.clock is None:
+            return
+        epoch, scale = self.clock
+        wall = max(1e-9, time.time() - epoch)
+        sim_seconds = min(self.sc.duration, max(0.0, wall * scale))
+        busy0, own0 = self._cpu_at_start
+        cpu = self._own_cpu() - own0
+        cores = os.cpu_count() or 1
+        # What other work on the machine used meanwhile: the run could have had only the rest.
+        others = max(0.0, _busy_cpu() - busy0 - cpu)
+        available = cores - others / wall
+        load = self.live.whole_run_load(cpu, sim_seconds, available)
+        self.run_dir.update(load={**load.to_dict(), "cpu_seconds": cpu, "cores": cores, "available_cores": available,
+                                  "wall_seconds": wall, "sim_seconds": sim_seconds})
+        if load.overloaded and sim_seconds > 0:
+            print(f"swarm run: {load.text()}", file=sys.stderr)
+
+    def _own_cpu(self) -> float:
+        """CPU seconds of this launcher (its router included) and its children: those that have
+        exited and been waited for as the OS counts them, the others as last sampled."""
+        t = os.times()
+        running = sum(c.cpu for c in self.children if c.poll() is None)
+        return t.user + t.system + t.children_user + t.children_system + running
 
     def _exit_code(self, status: str) -> int:
         if status.startswith("stopped by SIGINT"):
@@ -397,6 +434,10 @@ class LiveStatus:
         self.target: np.ndarray | None = None
         self.world: dict[str, Any] = {}
         self.bad = 0
+        # Every pose is one tick (its seq is the tick index, its stamp the time it went out): is the host keeping up?
+        phases = {i + 1: float(o) for i, o in enumerate(scenario.phase_offsets)}
+        self.ticks = TickMonitor(scenario.control_dt, phases, float(scenario.raw["time"]["scale"]))
+        self._ticks_lock = threading.Lock()  # poses arrive on Zenoh's threads; the status line reads on ours
 
     def on_pose(self, sample: zenoh.Sample) -> None:
         try:
@@ -405,6 +446,16 @@ class LiveStatus:
             self.bad += 1  # the world and the agents count and log these; the status line only skips them
             return
         self.poses[msg.src] = np.asarray(msg.p)
+        with self._ticks_lock:
+            self.ticks.on_tick(msg.src, msg.seq, msg.t)
+
+    def recent_load(self) -> Overload:
+        with self._ticks_lock:
+            return self.ticks.recent()
+
+    def whole_run_load(self, cpu_seconds: float | None, sim_seconds: float, cores: float | None) -> Overload:
+        with self._ticks_lock:
+            return self.ticks.whole_run(cpu_seconds, sim_seconds, cores)
 
     def on_target(self, sample: zenoh.Sample) -> None:
         try:
@@ -434,6 +485,9 @@ class LiveStatus:
                 ((float(np.linalg.norm(poses[a] - poses[b])), a, b) for k, a in enumerate(ids) for b in ids[k + 1 :]),
             )
             parts.append(f"closest pair {best[1]}-{best[2]} {best[0]:.3f} m")
+        load = self.recent_load()
+        if load.overloaded:
+            parts.append(load.text())
         return "  ".join(parts)
 
 
@@ -464,6 +518,12 @@ def _loopback_for(endpoint: str) -> str:
     proto, _, addr = endpoint.partition("/")
     host, _, port = addr.rpartition(":")
     return f"{proto}/127.0.0.1:{port}" if host in ("0.0.0.0", "[::]", "") else endpoint
+
+
+def _busy_cpu() -> float:
+    """CPU seconds the whole machine has spent busy since boot (every core, every process)."""
+    t = psutil.cpu_times()
+    return float(sum(t) - t.idle - getattr(t, "iowait", 0.0))
 
 
 def _quietly(fn: Callable[[], Any]) -> None:

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
+import psutil
+
 
 def describe_status(returncode: int | None) -> str:
     """'exit 0', 'exit 3', 'killed by SIGKILL', or 'running'."""
@@ -43,6 +45,7 @@ class Child:
     stopped: float | None = None
     died_early: bool = False  # exited before the launcher asked it to stop
     killed_by: str = ""  # id of the kill fault that ended it on purpose
+    cpu: float = 0.0  # CPU seconds used, as last sampled (sample_cpu) while it ran
     _out: IO[bytes] | None = field(default=None, repr=False)
 
     def start(self) -> None:
@@ -65,6 +68,16 @@ class Child:
         if code is not None and self.stopped is None:
             self.stopped = time.time()
         return code
+
+    def sample_cpu(self) -> None:
+        """Record the CPU time the child has used so far (it cannot be read once it has exited)."""
+        if self.proc is None or self.proc.poll() is not None:
+            return
+        try:
+            t = psutil.Process(self.proc.pid).cpu_times()
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+            return
+        self.cpu = float(t.user + t.system)
 
     def signal_group(self, sig: int) -> None:
         if self.proc is None:

@@ -120,6 +120,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
         f"{run['n_agents']} agents, {run['duration']:g} s"
     )
     print(format_table(["metric", "value", "unit"], [(label, value, unit) for _, label, value, unit, _ in summary_rows(result.metrics)]))
+    if result.metrics.get("load"):
+        print(result.metrics["load"]["text"])
     print(f"metrics: {result.metrics_path}")
     print(f"report:  {result.report_path}")
     if result.figures:

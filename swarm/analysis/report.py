@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from swarm.analysis import metrics as M
+from swarm.analysis.load import run_overload
 from swarm.data import RunData, load_run
 
 log = logging.getLogger(__name__)
@@ -75,6 +76,8 @@ def analyze(
         raise ValueError(f"{run_dir}: the run has no agent logs to analyse")
     series = M.run_series(data)
     metrics = M.run_metrics(data, tol, window, series=series)
+    load = run_overload(data)
+    metrics["load"] = None if load is None else {**load.to_dict(), "text": load.text()}
     metrics_path = write_json(run_dir / METRICS_FILE, metrics)
 
     images: dict[str, Path] = {}
@@ -188,6 +191,7 @@ figure { margin: 1em 0; } figure img { max-width: 100%; height: auto; border: 1p
 figcaption { font-size: 0.9em; color: #555; }
 pre { background: #f7f7f7; padding: 0.8em; overflow-x: auto; font-size: 0.85em; }
 .note { background: #fff6d6; padding: 0.6em 1em; border-left: 4px solid #e0b000; }
+.overload { background: #fde2e1; padding: 0.6em 1em; border-left: 4px solid #c0392b; font-weight: bold; }
 .meta td:first-child { font-weight: 600; }
 """
 
@@ -266,6 +270,10 @@ def render_html(
     parts.append('<table class="meta">' + "".join(f"<tr><td>{esc(k)}</td><td>{esc(v)}</td></tr>" for k, v in meta) + "</table>")
     if note:
         parts.append(f'<p class="note" id="figures-note">No figures: {esc(note)}.</p>')
+    load = metrics.get("load")
+    if load:
+        css = "overload" if load["overloaded"] else "note"
+        parts.append(f'<p class="{css}" id="load">{esc(load["text"])}.</p>')
 
     parts.append("<h2>Summary</h2>")
     rows = summary_rows(metrics)

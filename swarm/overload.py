@@ -1,0 +1,190 @@
+"""Is the host keeping up? Overload, said out loud.
+
+An emulated run measures the law on the network only while every process
+keeps real time. When the host is starved, ticks start late or are skipped
+and the world's queue falls behind: the results then describe the host, not
+the network. This module decides that from what the processes already
+record, and suggests the ``time.scale`` that would have fitted.
+
+Two users, one rule:
+
+* :class:`TickMonitor` is fed live (the launcher, from every pose an agent
+  publishes: its tick index and the time it was really sent) and says what
+  the status line shows;
+* :func:`assess` judges a finished run from its logs (``swarm analyze``).
+
+The suggested scale comes from the CPU the run used: the run's processes
+needed ``cpu_seconds`` of CPU for ``sim_seconds`` of simulated time, so at
+scale ``s'`` they need ``cpu_seconds / sim_seconds * s'`` cores; it fits when
+that is at most ``UTILISATION`` of the cores the run could have, the
+machine's cores less what other work on it used meanwhile. (Lag alone cannot
+say how much slower would do: a starved process is late by however long it
+waited.) When the demand fits on average and the run still fell behind, the
+ticks coming all at once are the bottleneck: ``time.phase=spread`` is the
+advice. Pure: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+LATE = 0.10  # a tick is late when it starts more than this fraction of its period after its time
+LATE_FRACTION = 0.05  # overloaded when more than this fraction of ticks is late ...
+WORLD_LAG_PERIODS = 1.0  # ... or the world publishes copies this many periods after their due time (p99)
+UTILISATION = 0.7  # the share of the cores a run may use and still keep time (the rest: the OS, the router's bursts)
+WINDOW = 2.0  # simulated seconds the live monitor looks back
+
+
+@dataclass
+class Overload:
+    """The verdict on a run (or the last ``WINDOW`` seconds of one)."""
+
+    ticks: int
+    late: int
+    skipped: int
+    world_lag_p99: float | None  # simulated seconds
+    period: float
+    scale: float
+    suggested_scale: float | None = None
+    aligned: bool = False  # every agent ticks at the same instants (time.phase = aligned)
+
+    @property
+    def late_fraction(self) -> float:
+        return self.late / self.ticks if self.ticks else 0.0
+
+    @property
+    def overloaded(self) -> bool:
+        lagging = self.world_lag_p99 is not None and self.world_lag_p99 > WORLD_LAG_PERIODS * self.period
+        return self.late_fraction > LATE_FRACTION or self.skipped > 0 or lagging
+
+    def reasons(self) -> list[str]:
+        out = []
+        if self.late_fraction > LATE_FRACTION:
+            out.append(f"{self.late_fraction:.0%} of ticks late (> {LATE:.0%} of the period)")
+        if self.skipped:
+            out.append(f"{self.skipped} ticks skipped")
+        if self.world_lag_p99 is not None and self.world_lag_p99 > WORLD_LAG_PERIODS * self.period:
+            out.append(f"the world's copies {1e3 * self.world_lag_p99 / self.scale:.0f} ms (wall, p99) behind")
+        return out
+
+    def text(self) -> str:
+        """One line for the status line, the summary and the report."""
+        if not self.overloaded:
+            return f"host kept up: {self.late_fraction:.1%} of {self.ticks} ticks late, none skipped"
+        advice = ""
+        if self.suggested_scale is not None and self.suggested_scale < self.scale:
+            advice = f"; try --set time.scale={self.suggested_scale:.3g}"
+        elif self.suggested_scale is not None and self.aligned:
+            advice = "; the CPU would suffice on average: try --set time.phase=spread"
+        return "OVERLOADED: " + ", ".join(self.reasons()) + advice + " (results reflect a starved host, not the network)"
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"overloaded": self.overloaded, "ticks": self.ticks, "late": self.late, "skipped": self.skipped,
+                "late_fraction": self.late_fraction, "world_lag_p99": self.world_lag_p99,
+                "suggested_scale": self.suggested_scale, "reasons": self.reasons()}
+
+
+def suggested_scale(cpu_seconds: float, sim_seconds: float, cores: float, scale: float) -> float | None:
+    """The largest time.scale (at most the one used) at which the measured CPU demand fits
+    ``cores`` (those the run could have: the machine's less other work's)."""
+    if cpu_seconds <= 0 or sim_seconds <= 0:
+        return None
+    fit = UTILISATION * max(cores, 0.05) * sim_seconds / cpu_seconds
+    return min(scale, _round_down(fit))
+
+
+def _round_down(x: float) -> float:
+    """x rounded down to 1, 2 or 5 times a power of ten: a scale a person would type."""
+    exp = np.floor(np.log10(x))
+    for m in (5.0, 2.0, 1.0):
+        if m * 10**exp <= x:
+            return float(m * 10**exp)
+    return float(10 ** (exp - 1) * 5)
+
+
+def count_ticks(k: np.ndarray, late: np.ndarray, period: float) -> tuple[int, int, int]:
+    """(ticks, late, skipped) of one agent from its tick indices and start lateness (simulated s).
+
+    A gap in k is a skipped tick (the loop skips ticks whose time has passed
+    rather than replaying them); a restart's gap is not told apart here.
+    """
+    k = np.asarray(k, dtype=np.int64)
+    gaps = np.diff(k) - 1 if len(k) > 1 else np.zeros(0, dtype=np.int64)
+    return len(k), int(np.count_nonzero(np.asarray(late) > LATE * period)), int(gaps[gaps > 0].sum())
+
+
+def assess(
+    agents: dict[int, tuple[np.ndarray, np.ndarray]],
+    world_lag: np.ndarray,
+    *,
+    period: float,
+    scale: float,
+    cpu_seconds: float | None = None,
+    sim_seconds: float | None = None,
+    cores: float | None = None,
+    aligned: bool = False,
+) -> Overload:
+    """Judge a run: ``agents[i] = (k, late)`` per agent; ``world_lag``: each copy's publish time
+    minus its due time (simulated s); the CPU every process used and the cores it could have,
+    for the suggested scale."""
+    ticks = late = skipped = 0
+    for k, lateness in agents.values():
+        t, la, sk = count_ticks(k, lateness, period)
+        ticks, late, skipped = ticks + t, late + la, skipped + sk
+    lag = np.asarray(world_lag, dtype=float)
+    lag = lag[np.isfinite(lag)]
+    verdict = Overload(ticks, late, skipped, float(np.percentile(lag, 99)) if len(lag) else None, period, scale,
+                       aligned=aligned)
+    if cpu_seconds is not None and sim_seconds and cores is not None:
+        verdict.suggested_scale = suggested_scale(cpu_seconds, sim_seconds, cores, scale)
+    return verdict
+
+
+@dataclass
+class TickMonitor:
+    """The live view, fed every tick an agent publishes: the last ``WINDOW`` simulated
+    seconds for the status line, and the whole run's totals for the manifest."""
+
+    period: float
+    phases: dict[int, float]  # agent -> time.phase offset
+    scale: float = 1.0
+    world_lag: float | None = None  # the world's latest report of how far behind its copies go out
+    _window: dict[int, list[tuple[float, int, float]]] = field(default_factory=dict)  # agent -> (due, k, late)
+    _last_k: dict[int, int] = field(default_factory=dict)
+    totals: list[int] = field(default_factory=lambda: [0, 0, 0])  # ticks, late, skipped
+
+    def on_tick(self, agent: int, k: int, t_sent: float) -> None:
+        """Agent ``agent`` published tick ``k`` at ``t_sent``: late by ``t_sent - (k period + phase)``."""
+        if agent not in self.phases:
+            return
+        due = k * self.period + self.phases[agent]
+        late = t_sent - due
+        rows = self._window.setdefault(agent, [])
+        rows.append((due, k, late))
+        while rows[0][0] < due - WINDOW:
+            rows.pop(0)
+        last = self._last_k.get(agent)
+        self._last_k[agent] = k if last is None else max(k, last)
+        self.totals[0] += 1
+        self.totals[1] += late > LATE * self.period
+        self.totals[2] += max(0, k - last - 1) if last is not None else 0
+
+    def _lag(self) -> np.ndarray:
+        return np.array([] if self.world_lag is None else [self.world_lag])
+
+    def recent(self) -> Overload:
+        """The verdict on the last ``WINDOW`` seconds (the status line)."""
+        agents = {i: (np.array([r[1] for r in rows]), np.array([r[2] for r in rows])) for i, rows in self._window.items()}
+        return assess(agents, self._lag(), period=self.period, scale=self.scale, aligned=not any(self.phases.values()))
+
+    def whole_run(self, cpu_seconds: float | None, sim_seconds: float, cores: float | None) -> Overload:
+        """The verdict on the whole run so far (the manifest), with the suggested scale."""
+        ticks, late, skipped = self.totals
+        verdict = Overload(ticks, late, skipped, self.world_lag, self.period, self.scale,
+                           aligned=not any(self.phases.values()))
+        if cpu_seconds is not None and cores is not None:
+            verdict.suggested_scale = suggested_scale(cpu_seconds, sim_seconds, cores, self.scale)
+        return verdict

@@ -1,0 +1,91 @@
+"""Overload said out loud: the rule (swarm/overload.py) on known inputs, and on a real run
+that cannot keep up (time.scale far beyond what two cores do)."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+import pytest
+from harness import spawn
+
+from swarm import overload as O
+from swarm.analysis.report import analyze
+
+PERIOD = 0.02
+
+
+def ticks(n: int, late: float = 0.0, skip: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    k = np.array([i for i in range(n + len(skip)) if i not in skip])
+    return k, np.full(len(k), late)
+
+
+def test_late_ticks_beyond_the_threshold_make_a_run_overloaded() -> None:
+    on_time, late = ticks(95), ticks(5, late=O.LATE * PERIOD * 1.01)
+    # 5 of 100 late is exactly the threshold: not yet; 6 of 100 is over it.
+    at = O.assess({1: on_time, 2: late}, np.array([]), period=PERIOD, scale=1.0)
+    assert (at.ticks, at.late, at.skipped, at.overloaded) == (100, 5, 0, False)
+    over = O.assess({1: ticks(94), 2: ticks(6, late=O.LATE * PERIOD * 1.01)}, np.array([]), period=PERIOD, scale=1.0)
+    assert over.overloaded and over.reasons() == ["6% of ticks late (> 10% of the period)"]
+    # Late by exactly 10 % of the period is still on time.
+    assert O.assess({1: ticks(10, late=O.LATE * PERIOD)}, np.array([]), period=PERIOD, scale=1.0).late == 0
+
+
+def test_a_skipped_tick_or_a_lagging_world_is_overload() -> None:
+    skipped = O.assess({1: ticks(50, skip=(10, 11, 30))}, np.array([]), period=PERIOD, scale=1.0)
+    assert skipped.skipped == 3 and skipped.overloaded and "3 ticks skipped" in skipped.text()
+    lag = np.r_[np.zeros(98), 2 * PERIOD, 2 * PERIOD]
+    behind = O.assess({1: ticks(50)}, lag, period=PERIOD, scale=0.5)
+    assert behind.world_lag_p99 is not None and behind.world_lag_p99 > PERIOD and behind.overloaded
+    assert "world's copies 80 ms (wall, p99) behind" in behind.text()  # 2 periods = 40 ms simulated = 80 ms wall
+    assert not O.assess({1: ticks(50)}, np.zeros(100), period=PERIOD, scale=1.0).overloaded
+
+
+def test_the_suggested_scale_fits_the_measured_cpu_into_the_cores_the_run_could_have() -> None:
+    # 10 simulated s took 14 CPU-s: 1.4 cores at scale 1; 2 free cores at 70 % fit 1.4 / 1.4 = scale 1.
+    assert O.suggested_scale(14.0, 10.0, 2.0, 4.0) == 1.0
+    # Half a core free: 0.35 / 1.4 = 0.25 -> 0.2 (rounded down to 1, 2, 5 x 10^k).
+    assert O.suggested_scale(14.0, 10.0, 0.5, 4.0) == 0.2
+    assert O.suggested_scale(1.0, 10.0, 2.0, 4.0) == 4.0  # never above the scale that was used
+    assert O.suggested_scale(0.0, 10.0, 2.0, 1.0) is None
+    over = O.assess({1: ticks(10, skip=(3,))}, np.array([]), period=PERIOD, scale=4.0, cpu_seconds=14.0,
+                    sim_seconds=10.0, cores=0.5)
+    assert over.suggested_scale == 0.2 and "try --set time.scale=0.2" in over.text()
+
+
+def test_an_aligned_run_that_would_fit_on_average_is_told_to_spread_its_ticks() -> None:
+    kwargs = dict(period=PERIOD, scale=1.0, cpu_seconds=1.0, sim_seconds=10.0, cores=2.0)
+    aligned = O.assess({1: ticks(10, skip=(3,))}, np.array([]), aligned=True, **kwargs)
+    assert "try --set time.phase=spread" in aligned.text()
+    assert "time.phase" not in O.assess({1: ticks(10, skip=(3,))}, np.array([]), aligned=False, **kwargs).text()
+
+
+def test_the_live_monitor_keeps_a_window_and_the_whole_runs_totals() -> None:
+    mon = O.TickMonitor(PERIOD, {1: 0.0, 2: PERIOD / 2}, scale=1.0)
+    for k in range(200):  # 4 s of ticks; agent 2 at its phase, late in the first second only
+        mon.on_tick(1, k, k * PERIOD)
+        if k != 150:  # one skipped tick
+            mon.on_tick(2, k, k * PERIOD + PERIOD / 2 + (0.01 if k < 50 else 0.0))
+    mon.on_tick(7, 3, 1.0)  # not an agent of this run: ignored
+    whole = mon.whole_run(cpu_seconds=None, sim_seconds=4.0, cores=None)
+    assert (whole.ticks, whole.late, whole.skipped) == (399, 50, 1)
+    recent = mon.recent()  # the last 2 s: no late ticks, the skip at k = 150 still in view
+    assert recent.late == 0 and recent.skipped == 1 and recent.ticks == 2 * 101 - 1
+
+
+@pytest.mark.e2e
+def test_a_run_the_host_cannot_keep_up_with_says_so(tmp_path) -> None:
+    out = tmp_path / "fast"
+    # 50 simulated Hz at 40x real time is a tick every 0.5 ms of wall time per agent: no 2-core host keeps up.
+    args = [sys.executable, "-m", "swarm", "run", "quick", "--out", str(out), "--set", "time.scale=40",
+            "--set", "time.duration=8"]
+    with spawn(args, name="swarm-run-fast", log_dir=tmp_path / "output") as proc:
+        assert proc.wait(120) == 0, proc.output()
+        output = proc.output()
+    assert "OVERLOADED" in output
+    load = json.loads((out / "manifest.json").read_text())["load"]
+    assert load["overloaded"] and load["suggested_scale"] < 40
+    metrics = analyze(out, figures=False).metrics
+    assert metrics["load"]["overloaded"] and "OVERLOADED" in metrics["load"]["text"]
+    assert "OVERLOADED" in (out / "report.html").read_text()
