@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 import threading
 import time
@@ -63,8 +64,9 @@ class World:
         sc = node.scenario
         self.relay = Relay(link_model_for(sc.raw["network"]), sc.comm_range)
         # The world knows the true initial poses: the target's first state reaches every agent.
+        # Stamped -inf, so that an agent's first pose replaces it even stamped before -1 (a skewed clock).
         for i, p in enumerate(sc.positions, 1):
-            self.relay.update_pose(i, p, -1.0)
+            self.relay.update_pose(i, p, -math.inf)
         self.faults = NetworkFaults(self.relay, sc.comm_range)
         self.lock = threading.Condition()
         # copy -> (t_sent, distance, copies still queued: 2 for a duplicated copy)

@@ -1,0 +1,595 @@
+"""The world's real-time driver (world/process.py) without Zenoh, processes or sleeps.
+
+The world runs on a real :class:`swarm.node.Node` (its decoding, refusal of
+malformed input and fault-request handling included) whose Zenoh session is a
+recording fake: subscriptions and the fault queryable are callbacks a test
+calls with samples, publishers record what is put. The node's clock is a
+:class:`~swarm.clock.SimClock` on a fake wall, and the scheduler loop's
+condition variable is replaced by one whose ``wait`` lets fake time pass up to
+the next scripted input (which wakes the loop as a callback's ``notify``
+would). Records are captured as the node writes them.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import pytest
+
+from swarm import messages as M
+from swarm import rundir
+from swarm.clock import FakeWall, SimClock
+from swarm.node import Node
+from swarm.scenario import load
+from swarm.transport import TransportOptions
+from world import process
+from world.link import LinkParams
+from world.process import World, link_model_for
+
+EPOCH = 1000.0
+SCALE = 2.0  # sim seconds per wall second: wall waits are half the sim intervals
+STATUS_PERIOD = 0.5  # wall seconds between the world's status messages
+UNTIL = 2.5  # the scenario's 2 s plus the world's grace of 0.5 s for copies in flight
+# The quick scenario's agents: 1 at (-1, 2, 0), 2 at (1, 2, -0.5), 3 at (2, 2, -1).
+D12, D23, D13 = math.sqrt(4.25), math.sqrt(1.25), math.sqrt(10.0)
+
+
+# ---------------------------------------------------------------------------
+# The fake session, the fake time and the scripted condition.
+
+@dataclass
+class Sample:
+    key_expr: str
+    data: bytes
+    on_read: Callable[[], None] | None = None
+
+    @property
+    def payload(self) -> Sample:
+        return self
+
+    def to_bytes(self) -> bytes:
+        if self.on_read is not None:
+            self.on_read()
+        return self.data
+
+
+@dataclass
+class Query:
+    data: bytes
+    replies: list[tuple[str, bytes]] = field(default_factory=list)
+
+    @property
+    def payload(self) -> Query:
+        return self
+
+    def to_bytes(self) -> bytes:
+        return self.data
+
+    def reply(self, key: str, payload: bytes) -> None:
+        self.replies.append((key, payload))
+
+
+class Publisher:
+    def __init__(self, session: Session, key: str) -> None:
+        self.session, self.key = session, key
+
+    def put(self, payload: bytes) -> None:
+        self.session.published.append((self.key, payload))
+        self.session.wall.t += self.session.put_cost  # publishing takes (fake) time
+
+    def undeclare(self) -> None:
+        pass
+
+
+class Session:
+    """What World and Node declare on a Zenoh session, recorded."""
+
+    def __init__(self, wall: FakeWall) -> None:
+        self.wall = wall
+        self.put_cost = 0.0
+        self.subscribers: list[tuple[str, Callable[[Sample], None]]] = []
+        self.queryables: dict[str, Callable[[Query], None]] = {}
+        self.published: list[tuple[str, bytes]] = []
+
+    def declare_subscriber(self, key: str, callback: Callable[[Sample], None]) -> SimpleNamespace:
+        self.subscribers.append((key, callback))
+        return SimpleNamespace(undeclare=lambda: None)
+
+    def declare_queryable(self, key: str, callback: Callable[[Query], None]) -> SimpleNamespace:
+        self.queryables[key] = callback
+        return SimpleNamespace(undeclare=lambda: None)
+
+    def declare_publisher(self, key: str) -> Publisher:
+        return Publisher(self, key)
+
+    def put(self, key: str, payload: bytes, on_read: Callable[[], None] | None = None) -> int:
+        """Hand a sample to every matching subscriber (``*`` matches one chunk); how many got it."""
+        hits = [cb for expr, cb in self.subscribers if matches(expr, key)]
+        for cb in hits:
+            cb(Sample(key, payload, on_read))
+        return len(hits)
+
+
+def matches(expr: str, key: str) -> bool:
+    e, k = expr.split("/"), key.split("/")
+    return len(e) == len(k) and all(a in ("*", b) for a, b in zip(e, k))
+
+
+class Condition:
+    """World.lock for the loop: ``wait`` lets fake time pass, up to the next scripted input."""
+
+    def __init__(self, wall: FakeWall, clock: SimClock) -> None:
+        self.wall, self.clock = wall, clock
+        self.script: list[tuple[float, Callable[[], None]]] = []  # (sim time, action), in time order
+        self.waits: list[float] = []
+        self.notified = 0
+
+    def at(self, t: float, action: Callable[[], None]) -> None:
+        self.script.append((t, action))
+        self.script.sort(key=lambda entry: entry[0])
+
+    def __enter__(self) -> Condition:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        pass
+
+    def notify(self) -> None:
+        self.notified += 1
+
+    def wait(self, timeout: float) -> bool:
+        assert timeout >= 0.0
+        self.waits.append(timeout)
+        assert len(self.waits) < 1000, "the loop does not advance"
+        wake = self.wall.t + timeout
+        if self.script and self.clock.wall_at(self.script[0][0]) <= wake:
+            t, action = self.script.pop(0)
+            self.wall.t = max(self.wall.t, self.clock.wall_at(t))
+            action()
+            return True
+        self.wall.t = wake
+        return False
+
+
+class DrivenNode(Node):
+    """A real Node on the fake session and clock; records are kept in memory; ``serve`` runs without Zenoh."""
+
+    def __init__(self, run_dir: Path, wall: FakeWall) -> None:
+        super().__init__("world", "world", run_dir, TransportOptions())
+        self._writer.close()  # records stay in memory (write below); Node.serve would close it at the end
+        self.records: list[dict[str, Any]] = []
+        self.wall = wall
+        self.session = Session(wall)  # type: ignore[assignment]
+        self.clock = SimClock(EPOCH, SCALE, wall=wall, sleep=wall.sleep)
+        self.started.set()
+        self.served = False
+
+    def write(self, record: dict[str, Any]) -> None:
+        self.records.append(record)
+
+    def serve(self, body: Callable[[], None], *, setup: Callable[[], None] = lambda: None) -> int:
+        setup()
+        self.served = True
+        body()
+        return 0
+
+
+@dataclass
+class Rig:
+    world: World
+    node: DrivenNode
+    session: Session
+    wall: FakeWall
+    lock: Condition
+
+    def at_time(self, t: float) -> None:
+        self.wall.t = self.node.clock.wall_at(t)  # type: ignore[union-attr]
+
+    @property
+    def keys(self) -> Any:
+        return self.node.keys
+
+    def phi(self, src: int, seq: int, t: float, *, key_src: int | None = None, **kw: Any) -> bytes:
+        payload = M.encode(M.PhiMsg(src, seq, t, (0.1 * src, 0.0, -0.1)))
+        assert self.session.put(self.keys.phi_out(key_src or src), payload, **kw) == 1
+        return payload
+
+    def pose(self, src: int, t: float, p: tuple[float, float, float]) -> None:
+        assert self.session.put(self.keys.pose_out(src), M.encode(M.PoseMsg(src, 0, t, p))) == 1
+
+    def target(self, seq: int, t: float, p: tuple[float, float, float] = (0.0, 2.0, 0.0)) -> bytes:
+        payload = M.encode(M.TargetMsg("target", seq, t, p, (2.0, 0.0, 0.0)))
+        assert self.session.put(self.keys.target_out, payload) == 1
+        return payload
+
+    def fault(self, request: dict[str, Any]) -> dict[str, Any]:
+        query = Query(json.dumps(request).encode())
+        self.session.queryables[self.keys.fault_node("world")](query)
+        [(key, reply)] = query.replies
+        assert key == self.keys.fault_node("world")
+        return json.loads(reply)  # type: ignore[no-any-return]
+
+    def records(self, kind: str, **where: Any) -> list[dict[str, Any]]:
+        return [r for r in self.node.records if r["kind"] == kind and all(r.get(k) == v for k, v in where.items())]
+
+    def events(self, name: str) -> list[dict[str, Any]]:
+        return self.records("event", event=name)
+
+    def statuses(self) -> list[dict[str, Any]]:
+        return [json.loads(p) for k, p in self.session.published if k == self.keys.status_world]
+
+    def deliveries(self) -> list[tuple[str, bytes]]:
+        return [(k, p) for k, p in self.session.published if k != self.keys.status_world]
+
+    def run(self) -> None:
+        """The world's whole life: setup, then the scheduler loop until its duration is over."""
+        assert self.world.serve() == 0
+
+
+def make_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *overrides: str) -> Rig:
+    scenario = load("quick", ["law.d=1.5", "time.duration=2.0", *overrides])
+    run = rundir.create(scenario, kind="emulation", mode="test", out=tmp_path / "run")
+    wall = FakeWall(EPOCH)
+    node = DrivenNode(run.path, wall)
+    world = World(node)
+    lock = Condition(wall, node.clock)  # type: ignore[arg-type]
+    world.lock = lock  # type: ignore[assignment]
+    # The status period on the fake wall; a monotonic clock's origin is arbitrary: here it starts at 0.
+    monkeypatch.setattr(process, "time", SimpleNamespace(monotonic=lambda: wall.t - EPOCH))
+    return Rig(world, node, node.session, wall, lock)  # type: ignore[arg-type]
+
+
+@pytest.fixture
+def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
+    """A world whose inputs are handled from callbacks only (its loop is not running)."""
+    r = make_rig(tmp_path, monkeypatch)
+    r.world._setup()
+    yield r
+
+
+@pytest.fixture(autouse=True)
+def no_swallowed_errors(caplog: pytest.LogCaptureFixture) -> Iterator[None]:
+    """The node logs (and swallows) a handler's exception: here it fails the test."""
+    yield
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert not errors, [r.getMessage() for r in errors]
+
+
+def approx(record: dict[str, Any]) -> dict[str, Any]:
+    return {k: pytest.approx(v) if isinstance(v, float) else v for k, v in record.items()}
+
+
+# ---------------------------------------------------------------------------
+# Inputs from callbacks: sent, delivered and dropped records, publishes.
+
+def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
+    rig.at_time(0.5)
+    rig.session.put_cost = 0.125  # wall seconds per publish: 0.25 sim s late
+    payload = rig.phi(2, 7, 0.375)
+    assert rig.deliveries() == [(rig.keys.phi_in(3), payload)]  # 2 hears 3 only (d = 1.5)
+    assert rig.records("sent") == [
+        {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "range": [1]}
+    ]
+    assert rig.records("msg") == [approx({
+        "kind": "msg", "type": "phi", "src": 2, "dst": 3, "seq": 7, "t_sent": 0.375, "outcome": "delivered",
+        "delay": 0.0, "distance": D23, "t_delivered": 0.75, "latency": 0.375, "overhead": 0.25,
+    })]
+    assert rig.lock.notified == 1  # the loop is told about the new queue
+    assert rig.world.counts == {"sent": 1, "delivered": 1}
+
+
+def test_out_of_range_copies_are_listed_not_recorded(rig: Rig) -> None:
+    rig.phi(1, 0, 0.0)
+    assert rig.records("sent")[0]["range"] == [2, 3] and rig.records("msg") == [] and rig.deliveries() == []
+    # The first pose replaces the initial one, even stamped before -1 s (the first tick of a fast run, or a
+    # clock skewed back); an older pose than the one held is then ignored.
+    rig.pose(1, -1.5, (1.5, 2.0, -0.5))
+    rig.pose(1, -1.75, (-1.0, 2.0, 0.0))
+    rig.phi(1, 1, 0.0)
+    assert rig.records("sent")[1]["range"] == []
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.phi_in(2), rig.keys.phi_in(3)]
+    assert [r["distance"] for r in rig.records("msg")] == [pytest.approx(0.5), pytest.approx(math.sqrt(0.5))]
+
+
+def test_the_target_reaches_every_agent_without_range(rig: Rig) -> None:
+    rig.at_time(1.0)
+    payload = rig.target(4, 0.96875, p=(0.0, 2.0, 0.0))
+    assert rig.deliveries() == [(rig.keys.target_in(j), payload) for j in (1, 2, 3)]
+    assert [approx(r) for r in rig.records("msg")] == [approx({
+        "kind": "msg", "type": "target", "src": "target", "dst": j, "seq": 4, "t_sent": 0.96875,
+        "outcome": "delivered", "delay": 0.0, "distance": d, "t_delivered": 1.0, "latency": 0.03125,
+        "overhead": 0.0,
+    }) for j, d in [(1, 1.0), (2, math.sqrt(1.25)), (3, math.sqrt(5.0))]]
+    assert rig.records("sent") == []  # a target message is not "sent" by an agent
+    assert rig.world.counts == {"sent": 0, "delivered": 3} and rig.lock.notified == 1
+
+
+def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
+    assert rig.fault({"op": "apply", "fault": {"kind": "loss", "p": 1.0, "id": "f1"}})["ok"]
+    assert rig.fault({"op": "apply", "fault": {"kind": "target-blackout", "agent": 2, "id": "f2"}})["ok"]
+    rig.at_time(0.25)
+    rig.phi(3, 5, 0.25)
+    rig.target(6, 0.25)
+    assert rig.records("msg", outcome="dropped") == [
+        approx({"kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 5, "t_sent": 0.25, "outcome": "dropped",
+                "reason": "loss", "distance": D23}),
+        approx({"kind": "msg", "type": "target", "src": "target", "dst": 2, "seq": 6, "t_sent": 0.25,
+                "outcome": "dropped", "reason": "blackout", "distance": math.sqrt(1.25)}),
+    ]
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(1), rig.keys.target_in(3)]
+    assert rig.world.dropped == {"loss": 1, "blackout": 1}
+
+
+def test_a_copy_with_no_place_is_dropped_with_no_distance(rig: Rig) -> None:
+    rig.world.relay.remove_agent(3)  # the medium cannot place agent 3 (it never reported a pose)
+    rig.phi(3, 0, 0.0)
+    assert rig.records("msg") == [{"kind": "msg", "type": "phi", "src": 3, "dst": d, "seq": 0, "t_sent": 0.0,
+                                   "outcome": "dropped", "reason": "no_pose", "distance": None} for d in (1, 2)]
+    assert rig.world.dropped == {"no_pose": 2}
+
+
+def test_an_infinite_distance_is_recorded_as_none(rig: Rig) -> None:
+    rig.pose(1, 0.5, (-1e308, 0.0, 0.0))
+    rig.target(0, 0.5, p=(1e308, 0.0, 0.0))
+    [first, *_] = rig.records("msg")
+    assert first["dst"] == 1 and first["distance"] is None and first["outcome"] == "delivered"
+
+
+def test_a_duplicated_copy_keeps_its_facts_for_both_deliveries(rig: Rig) -> None:
+    rig.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "link": [2, 3], "id": "d"}})
+    rig.at_time(0.5)
+    rig.phi(2, 1, 0.5)
+    msgs = rig.records("msg", src=2)
+    assert len(msgs) == 2 and all(r["distance"] == pytest.approx(D23) and r["t_sent"] == 0.5 for r in msgs)
+    assert rig.world.meta == {}  # nothing left over once both copies are out
+    assert rig.deliveries() == [(rig.keys.phi_in(3), rig.deliveries()[0][1])] * 2
+
+
+def test_a_repeated_sequence_number_keeps_every_copys_distance(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25")
+    r.lock.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
+    r.lock.at(0.5, lambda: r.phi(2, 5, 0.5))  # two copies to agent 3 at 0.75
+    r.lock.at(0.625, lambda: r.phi(2, 5, 0.625))  # the same seq again (a sender that repeats): two more at 0.875
+    r.run()
+    delivered = r.records("msg", outcome="delivered")
+    assert [m["t_delivered"] for m in delivered] == [0.75, 0.75, 0.875, 0.875]
+    assert all(m["distance"] == pytest.approx(D23) for m in delivered)
+    assert r.world.meta == {}
+
+
+def test_the_stopping_world_ignores_a_phi(rig: Rig) -> None:
+    rig.phi(2, 0, 0.0, on_read=lambda: rig.node.stop("launcher said stop"))  # stops while it is decoded
+    assert rig.records("sent") == [] and rig.deliveries() == [] and rig.world.counts["sent"] == 0
+
+
+def test_malformed_input_is_counted_and_changes_nothing(rig: Rig) -> None:
+    rig.phi(3, 0, 0.0, key_src=2)  # agent 3's message on agent 2's key
+    rig.session.put(rig.keys.pose_out(2), M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    rig.session.put(rig.keys.pose_out(1), b"\x00not msgpack")
+    rig.session.put(rig.keys.target_out, M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    rig.session.put(rig.keys.prefix + "/agent/x/phi", M.encode(M.PhiMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    assert sum(rig.node.malformed.values()) == 5 and len(rig.events("malformed")) == 5
+    assert rig.records("sent") == [] and rig.records("msg") == [] and rig.deliveries() == []
+    assert rig.world.relay.pose(1) == (-1.0, 2.0, 0.0) and rig.world.relay.pose(2) == (1.0, 2.0, -0.5)
+    rig.phi(2, 1, 0.0)  # a good one still goes through
+    assert rig.records("sent")[0]["range"] == [1]
+
+
+def test_the_world_declares_one_output_per_agent_and_kind(rig: Rig) -> None:
+    assert {k for k, _ in rig.session.subscribers} == {rig.keys.pose_out_all, rig.keys.phi_out_all, rig.keys.target_out}
+    assert set(rig.world.out) == {(kind, j) for kind in ("phi", "target") for j in (1, 2, 3)}
+    for (kind, j), pub in rig.world.out.items():
+        assert pub.key == (rig.keys.phi_in(j) if kind == "phi" else rig.keys.target_in(j))  # type: ignore[attr-defined]
+    assert rig.world.status_pub.key == rig.keys.status_world  # type: ignore[attr-defined]
+    assert list(rig.session.queryables) == [rig.keys.fault_node("world")]
+
+
+# ---------------------------------------------------------------------------
+# Faults through the world's fault handler.
+
+def test_faults_are_applied_and_cleared_on_request(rig: Rig) -> None:
+    rig.at_time(0.75)
+    reply = rig.fault({"op": "apply", "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"}})
+    assert reply == {"ok": True, "t": 0.75, "applied": "range d=5 on all links for 2 s"}
+    assert rig.events("fault_applied") == [{
+        "kind": "event", "t": 0.75, "source": "world", "event": "fault_applied", "id": "f1",
+        "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"},
+    }]
+    assert rig.world.relay.comm_range == 5.0 and rig.lock.notified == 1
+    rig.phi(1, 0, 0.75)
+    assert rig.records("sent")[0]["range"] == []
+
+    rig.at_time(1.0)
+    reply = rig.fault({"op": "clear", "id": "f1"})
+    assert reply == {"ok": True, "t": 1.0, "applied": "range d=5 on all links for 2 s"}
+    assert rig.events("fault_cleared") == [{
+        "kind": "event", "t": 1.0, "source": "world", "event": "fault_cleared", "id": "f1",
+        "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"}, "why": "requested",
+    }]
+    assert rig.world.relay.comm_range == 1.5 and rig.lock.notified == 3  # apply, phi, clear
+
+
+def test_bad_fault_requests_are_answered_not_raised(rig: Rig) -> None:
+    reply = rig.fault({"op": "apply", "fault": {"kind": "loss", "p": 0.5, "agent": 4, "id": "f1"}})
+    assert reply == {"ok": False, "error": "fault.agent: no agent 4 (agents are 1..3)"}
+    assert rig.fault({"op": "clear", "id": "f9"}) == {"ok": False, "error": "no active network fault 'f9' (active: none)"}
+    assert rig.fault({"op": "clear"})["error"].startswith("no active network fault 'None'")
+    assert rig.fault({"fault": {"kind": "kill", "agent": 1, "id": "k"}})["error"] == "kill is not a network fault"
+    assert rig.events("fault_applied") == rig.events("fault_cleared") == []
+    assert rig.fault({"fault": {"kind": "loss", "p": 0.5, "id": "f1"}})["ok"]  # "apply" is the default op
+
+
+# ---------------------------------------------------------------------------
+# The scheduler loop, in fake time.
+
+def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
+    payloads: dict[str, bytes] = {}
+    r.lock.at(0.5, lambda: payloads.update(a=r.phi(2, 1, 0.5)))
+    r.lock.at(0.625, lambda: payloads.update(b=r.phi(3, 2, 0.625)))
+    r.run()
+    assert r.deliveries() == [
+        (r.keys.phi_in(1), payloads["a"]), (r.keys.phi_in(3), payloads["a"]),  # due at 0.75
+        (r.keys.phi_in(1), payloads["b"]), (r.keys.phi_in(2), payloads["b"]),  # due at 0.875
+    ]
+    delivered = r.records("msg", outcome="delivered")
+    assert [(m["src"], m["dst"], m["t_delivered"]) for m in delivered] == [
+        (2, 1, 0.75), (2, 3, 0.75), (3, 1, 0.875), (3, 2, 0.875)]
+    assert all(m["delay"] == pytest.approx(0.25) and m["overhead"] == 0.0 for m in delivered)
+    assert delivered[0]["latency"] == pytest.approx(0.25) and delivered[0]["distance"] == pytest.approx(D12)
+    assert r.node.stop_reason == "duration reached"
+    assert r.world.counts == {"sent": 2, "delivered": 4}
+    assert r.world.meta == {}  # no bookkeeping left behind for copies that are out
+
+
+def test_the_loop_sleeps_until_the_next_copy_or_clear_and_never_longer_than_the_status_period(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.5", "law.d=5.0")
+    r.lock.at(0.125, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 0.0, "for": 1.0, "id": "f"}}))
+    r.lock.at(0.25, lambda: r.phi(1, 0, 0.25))  # copies due at 0.75
+    r.run()
+    # Wall seconds: idle (woken at 0.125 by the fault); until the clear at 1.125, but woken at 0.25 by the
+    # phi; until the copies at 0.75 (before the clear); until the clear; idle again.
+    assert r.lock.waits[:5] == [STATUS_PERIOD, STATUS_PERIOD, 0.25, 0.1875, STATUS_PERIOD]
+    assert all(0.0 <= w <= STATUS_PERIOD for w in r.lock.waits)
+    assert [m["t_delivered"] for m in r.records("msg")] == [0.75, 0.75]
+    assert [e["t"] for e in r.events("fault_cleared")] == [1.125]
+
+
+def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
+    r.lock.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75
+    r.lock.at(0.5625, lambda: (r.phi(3, 1, 0.5625), setattr(r.session, "put_cost", 0.0625)))  # due at 0.8125
+    r.run()
+    # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue.
+    overheads = [m["overhead"] for m in r.records("msg")]
+    assert overheads == [0.125, 0.25, 0.4375, 0.5625]
+    assert 0.0 in r.lock.waits and all(w >= 0.0 for w in r.lock.waits)
+
+
+def test_copies_due_by_the_end_of_the_grace_are_delivered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25")
+    r.lock.at(2.25, lambda: r.phi(2, 1, 2.25))  # due at 2.5: the last moment
+    r.lock.at(2.375, lambda: r.phi(2, 2, 2.375))  # due at 2.625: after it
+    r.run()
+    assert [(m["seq"], m["outcome"]) for m in r.records("msg")] == [(1, "delivered"), (2, "in_flight")]
+    assert r.records("msg")[0]["t_delivered"] == UNTIL
+
+
+def test_a_fault_is_cleared_when_its_duration_is_over(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch)
+    r.lock.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "isolate", "agent": 2, "for": 0.375, "id": "i"}}))
+    r.lock.at(0.5, lambda: r.phi(2, 0, 0.5))
+    r.lock.at(0.75, lambda: r.phi(2, 1, 0.75))
+    r.run()
+    [cleared] = r.events("fault_cleared")
+    assert (cleared["t"], cleared["id"], cleared["why"]) == (0.625, "i", "duration over")
+    assert cleared["fault"] == {"kind": "isolate", "agent": 2, "for": 0.375, "id": "i"}
+    assert [(m["seq"], m["outcome"], m.get("reason")) for m in r.records("msg")] == [
+        (0, "dropped", "partition"), (1, "delivered", None)]
+    assert r.world.faults.active == {}
+    assert r.lock.waits[1] == pytest.approx(0.375 / SCALE)  # from 0.25 it slept exactly until the clear
+
+
+def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=5.0")
+    r.lock.at(0.5, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
+    r.lock.at(0.75, lambda: r.phi(3, 9, 0.75))  # two copies to agent 2, due at 5.75: after the end
+    r.lock.at(1.0, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 1.0, "link": [2, 3], "id": "l"}}))
+    r.lock.at(1.25, lambda: r.phi(2, 3, 1.25))
+    r.run()
+    in_flight = r.records("msg", outcome="in_flight")
+    assert [approx(m) for m in in_flight] == [approx({
+        "kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 9, "t_sent": 0.75, "outcome": "in_flight",
+        "delay": 5.0, "distance": D23})] * 2
+    statuses = r.statuses()
+    assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0}
+    final = statuses.pop()
+    assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2}
+    assert UNTIL < final["t"] <= UNTIL + STATUS_PERIOD * SCALE
+    # While running: at the start, then at the first wake-up at least STATUS_PERIOD wall seconds after the last.
+    assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25]
+    assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2}
+
+
+def test_the_loop_stops_at_once_when_told(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch)
+    r.node.stop("launcher said stop")
+    r.run()
+    assert r.lock.waits == [] and r.node.stop_reason == "launcher said stop"
+    assert len(r.statuses()) == 1
+
+
+# ---------------------------------------------------------------------------
+# The world from its command line, and its seeded link model.
+
+def test_main_serves_the_run_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch)
+    made: list[DrivenNode] = []
+
+    def node(role: str, ident: str, run_dir: Path, opts: TransportOptions) -> DrivenNode:
+        assert (role, ident, run_dir, opts.connect) == ("world", "world", tmp_path / "run", ("tcp/127.0.0.1:7447",))
+        made.append(DrivenNode(run_dir, FakeWall(EPOCH + 10.0)))  # already past the end: serve and stop
+        return made[0]
+
+    monkeypatch.setattr(process, "Node", node)
+    assert process.main(["--run-dir", str(tmp_path / "run"), "--connect", "tcp/127.0.0.1:7447"]) == 0
+    assert made[0].served and made[0].stop_reason == "duration reached"
+    assert r.node is not made[0]
+
+
+def test_the_link_model_comes_from_the_network_section(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.01", "network.loss=0.5", "network.target_delay=0.2",
+                 "network.target_loss=0.25", "network.seed=3")
+    network = r.node.scenario.raw["network"]
+    model = link_model_for(network)
+    assert model.params(1, 2) == LinkParams(delay=0.01, loss=0.5)
+    assert model.params("target", 2) == LinkParams(delay=0.2, loss=0.25)
+    assert r.world.relay.link_model.params(3, 1) == model.params(3, 1)
+
+    def fates(seed: int) -> list[object]:
+        m = link_model_for({**network, "seed": seed})
+        return [m.transmit(1, 2, 1.0, k * 0.02) for k in range(64)]
+
+    assert fates(3) == fates(3) != fates(4)
+    again = make_rig(tmp_path / "again", monkeypatch, "network.delay=0.01", "network.loss=0.5",
+                     "network.target_delay=0.2", "network.target_loss=0.25", "network.seed=3")
+    for world in (r, again):
+        world.world._setup()
+        for k in range(16):
+            world.phi(2, k, 0.0)
+    assert again.node.records == r.node.records  # one seed, one network
+    assert {m["outcome"] for m in r.records("msg")} == {"dropped"}  # none due yet: only the losses are recorded
+
+
+def test_the_command_line(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("COLUMNS", "200")
+    with pytest.raises(SystemExit) as exit_:
+        process.main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: python -m world ")
+    assert "The world: relays messages by range with delay and loss." in out.splitlines()
+    assert "--id" not in out
+
+    # Its log lines: "world: LEVEL: message" on stderr, from INFO up.
+    configured: list[dict[str, Any]] = []
+    monkeypatch.setattr(logging, "basicConfig", lambda **kw: configured.append(kw))
+    monkeypatch.setattr(process, "Node", lambda *a: (_ for _ in ()).throw(SystemExit(7)))
+    with pytest.raises(SystemExit, match="7"):
+        process.main(["--run-dir", "nowhere"])
+    [kw] = configured
+    assert kw["level"] == logging.INFO and kw["stream"] is sys.stderr
+    line = logging.Formatter(kw["format"]).format(logging.makeLogRecord({"levelname": "WARNING", "msg": "late"}))
+    assert line == "world: WARNING: late"
