@@ -470,6 +470,10 @@ class LiveStatus:
             return
         if isinstance(status, dict):
             self.world = status
+            lag = status.get("lag")
+            if isinstance(lag, (int, float)) and not isinstance(lag, bool):
+                with self._ticks_lock:
+                    self.ticks.world_lag = float(lag)
 
     def summary(self) -> str:
         w = self.world

@@ -89,3 +89,26 @@ def test_a_run_the_host_cannot_keep_up_with_says_so(tmp_path) -> None:
     metrics = analyze(out, figures=False).metrics
     assert metrics["load"]["overloaded"] and "OVERLOADED" in metrics["load"]["text"]
     assert "OVERLOADED" in (out / "report.html").read_text()
+
+
+class Sample:
+    """What LiveStatus reads of a Zenoh sample: its payload's bytes."""
+
+    def __init__(self, data: bytes) -> None:
+        self.payload = type("Payload", (), {"to_bytes": lambda _self: data})()
+
+
+def test_the_status_line_takes_ticks_from_the_poses_and_the_lag_from_the_worlds_status() -> None:
+    from swarm import messages as M
+    from swarm.launcher import LiveStatus
+    from swarm.scenario import load
+
+    live = LiveStatus(load("quick", ["time.phase=spread"]))
+    dt, phase2 = live.ticks.period, live.ticks.phases[2]
+    for k in range(20):
+        live.on_pose(Sample(M.encode(M.PoseMsg(src=2, seq=k, t=k * dt + phase2, p=(1.0, 2.0, 3.0)))))
+    assert not live.recent_load().overloaded and "OVERLOADED" not in live.summary()
+    live.on_world(Sample(json.dumps({"delivered": 5, "dropped": {}, "lag": 3 * dt}).encode()))
+    assert live.recent_load().overloaded and "OVERLOADED" in live.summary()
+    live.on_pose(Sample(M.encode(M.PoseMsg(src=2, seq=25, t=25 * dt + phase2, p=(1.0, 2.0, 3.0)))))
+    assert live.whole_run_load(None, 1.0, None).skipped == 4

@@ -475,6 +475,7 @@ def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch:
     # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue.
     overheads = [m["overhead"] for m in r.records("msg")]
     assert overheads == [0.125, 0.25, 0.4375, 0.5625]
+    assert r.statuses()[-1]["lag"] == 0.5625  # how far behind the latest copy went out, for the status line
     assert 0.0 in r.lock.waits and all(w >= 0.0 for w in r.lock.waits)
 
 
@@ -514,13 +515,13 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
         "kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 9, "t_sent": 0.75, "outcome": "in_flight",
         "delay": 5.0, "distance": D23})] * 2
     statuses = r.statuses()
-    assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0}
+    assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, "lag": 0.0}
     final = statuses.pop()
-    assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2}
+    assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2, "lag": 0.0}
     assert UNTIL < final["t"] <= UNTIL + STATUS_PERIOD * SCALE
     # While running: at the start, then at the first wake-up at least STATUS_PERIOD wall seconds after the last.
     assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25]
-    assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2}
+    assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2, "lag": 0.0}
 
 
 def test_the_loop_stops_at_once_when_told(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

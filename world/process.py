@@ -73,6 +73,7 @@ class World:
         self.meta: dict[tuple[str, Any, int, int], tuple[float, float, int]] = {}
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
         self.dropped: dict[str, int] = {}
+        self.lag = 0.0  # how late (sim s) the latest copy went out beyond its due time, for the status
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -169,6 +170,7 @@ class World:
         for d in self.relay.due(now):
             self.out[(d.kind, d.dst)].put(d.payload)
             t_out = self.node.now()
+            self.lag = t_out - d.time
             self.counts["delivered"] += 1
             self.node.write(self._copy_record(d, "delivered", t_out))
 
@@ -215,7 +217,8 @@ class World:
             self._publish_status(clock.now())
 
     def _publish_status(self, now: float) -> None:
-        status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight())}
+        status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight()),
+                  "lag": self.lag}
         self.status_pub.put(json.dumps(status).encode())
 
 
