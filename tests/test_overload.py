@@ -111,4 +111,4 @@ def test_the_status_line_takes_ticks_from_the_poses_and_the_lag_from_the_worlds_
     live.on_world(Sample(json.dumps({"delivered": 5, "dropped": {}, "lag": 3 * dt}).encode()))
     assert live.recent_load().overloaded and "OVERLOADED" in live.summary()
     live.on_pose(Sample(M.encode(M.PoseMsg(src=2, seq=25, t=25 * dt + phase2, p=(1.0, 2.0, 3.0)))))
-    assert live.whole_run_load(None, 1.0, None).skipped == 4
+    assert live.whole_run_load(None, 1.0, None).skipped == 5  # ticks 20..24
