@@ -28,6 +28,7 @@ to the receiver's callback, wall ms), copies per second.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import struct
@@ -35,6 +36,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -106,10 +108,23 @@ def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float,
     out.write_text(json.dumps({"cpu": cpu, "copies": copies}))
 
 
-def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path) -> dict[str, Any]:
+@contextlib.contextmanager
+def router_for(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
+    """The router inside this process: on TCP loopback as ``swarm run`` does, or on a Unix socket."""
+    if transport == "tcp":
+        with start_router() as (session, endpoint):
+            yield session, endpoint
+        return
+    endpoint = f"unixsock-stream/{workdir / 'router.sock'}"
+    with open_session(TransportOptions(mode="router", listen=(endpoint,))) as session:
+        yield session, endpoint
+
+
+def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path,
+        transport: str = "tcp") -> dict[str, Any]:
     me = [sys.executable, "-m", "benchmarks.floor_swarm"]
     fanout = min(fanout, n - 1)
-    with start_router() as (session, endpoint):
+    with router_for(transport, workdir) as (session, endpoint):
         alive: set[str] = set()
         ready = threading.Event()
 
@@ -155,7 +170,7 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
     late = np.concatenate([a["late"] for a in agents])
     latency = np.concatenate([a["latency"] for a in agents]) * 1e3
     return {
-        "n": n, "rate": rate, "phase": phase, "fanout": fanout, "duration": duration,
+        "n": n, "rate": rate, "phase": phase, "fanout": fanout, "duration": duration, "transport": transport,
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
         "agents_cores": sum(a["cpu"] for a in agents) / duration,
         "world_cores": w["cpu"] / duration,
@@ -184,6 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
     parser.add_argument("--phase", choices=["aligned", "spread"], default="aligned", help="tick phases (default aligned)")
     parser.add_argument("--fanout", type=int, default=4, help="copies the world makes of each message (default 4)")
+    parser.add_argument("--transport", choices=["tcp", "unixsock"], default="tcp",
+                        help="the router's link to the processes: TCP loopback (as swarm run) or a Unix socket")
     parser.add_argument("--role", choices=["agent", "world"], help=argparse.SUPPRESS)
     parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -200,7 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp))))
+        print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp), args.transport)))
     return 0
 
 
