@@ -36,6 +36,8 @@ is strict: anything it does not fully understand raises
 message with one ``except`` clause. Unknown keys are rejected too: any change
 of the map's shape is a new schema version.
 
+Ints are at most :data:`MAX_INT` (``2**64 - 1``, the largest msgpack
+carries), so that every message that can be constructed can be encoded.
 Ints are accepted where floats are expected (msgpack senders in other
 languages may shrink ``1.0`` to ``1``); bools are not, although Python treats
 them as ints. Decoded floats are always Python ``float`` and vectors are
@@ -53,6 +55,7 @@ import numpy as np
 
 __all__ = [
     "MAX_BYTES",
+    "MAX_INT",
     "NAMED_SENDERS",
     "VERSION",
     "MalformedMessage",
@@ -78,6 +81,9 @@ The biggest valid message (a ``target`` with large ints and long floats) is
 under 120 bytes; the limit keeps a hostile or corrupt payload from costing
 the world's hot path more than a bounded amount of work.
 """
+
+MAX_INT: Final = 2**64 - 1
+"""Largest ``src`` or ``seq``: msgpack carries no larger int."""
 
 NAMED_SENDERS: Final = frozenset({"target", "launcher", "world"})
 """Senders that are not agents."""
@@ -118,7 +124,10 @@ def _real(field: str, x: object) -> float:
     """Return ``x`` as a finite float, or raise naming ``field``."""
     tx = type(x)
     if tx is float or tx is int:
-        f = float(x)  # type: ignore[arg-type]
+        try:
+            f = float(x)  # type: ignore[arg-type]
+        except OverflowError:  # an int too large for a float (only from Python callers)
+            f = math.inf
     elif isinstance(x, (float, int, np.floating, np.integer)) and not isinstance(x, bool):
         f = float(x)
     else:
@@ -144,9 +153,13 @@ def _vec3(field: str, x: object) -> Vec3:
     a, b, c = x
     ta, tb, tc = type(a), type(b), type(c)
     if (ta is float or ta is int) and (tb is float or tb is int) and (tc is float or tc is int):
-        fa, fb, fc = float(a), float(b), float(c)
-        if math.isfinite(fa) and math.isfinite(fb) and math.isfinite(fc):
-            return (fa, fb, fc)
+        try:
+            fa, fb, fc = float(a), float(b), float(c)
+        except OverflowError:  # an int too large for a float: the slow path names it
+            pass
+        else:
+            if math.isfinite(fa) and math.isfinite(fb) and math.isfinite(fc):
+                return (fa, fb, fc)
     # Slow path: find the offending item for the error message, or accept
     # numpy scalars.
     out = []
@@ -164,7 +177,7 @@ def _src(x: object) -> Sender:
     """Return a valid sender id, or raise."""
     tx = type(x)
     if tx is int:
-        if x >= 1:  # type: ignore[operator]
+        if 1 <= x <= MAX_INT:  # type: ignore[operator]
             return x  # type: ignore[return-value]
     elif tx is str:
         if x in NAMED_SENDERS:
@@ -192,7 +205,7 @@ def _named_src(kind: str, x: object) -> str:
 
 def _seq(x: object) -> int:
     if type(x) is int or (isinstance(x, np.integer) and not isinstance(x, bool)):
-        if x >= 0:
+        if 0 <= x <= MAX_INT:
             return int(x)
     raise MalformedMessage(f"field 'seq': expected an int >= 0, got {_show(x)}")
 

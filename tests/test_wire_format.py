@@ -1,0 +1,661 @@
+"""The wire format, field by field: every kind, every field, every vector position.
+
+Pinned through the public interface of :mod:`swarm.messages` only (``encode``,
+``decode`` with ``expect_kind`` / ``expect_src``, the message classes and
+:class:`MalformedMessage`), so that it survives a rewrite of the data path.
+The reasons are pinned word for word: a receiver counts refusals by the text
+before the first ``:`` (``field 'p'``, ``payload``, ``'phi' message``) and
+logs the rest, so both are user-facing.
+
+``tests/test_messages.py`` has the first examples and the fuzzing; this file
+enumerates.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import re
+from array import array
+from typing import Any, Final
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from swarm.messages import (
+    MAX_BYTES,
+    MAX_INT,
+    NAMED_SENDERS,
+    VERSION,
+    MalformedMessage,
+    Message,
+    PhiMsg,
+    PoseMsg,
+    StartMsg,
+    StopMsg,
+    TargetMsg,
+    decode,
+    encode,
+)
+
+# -- the schema, as documented ------------------------------------------------
+
+KINDS: Final = ("phi", "pose", "target", "start", "stop")
+CLASSES: Final[dict[str, type[Any]]] = {
+    "phi": PhiMsg, "pose": PoseMsg, "target": TargetMsg, "start": StartMsg, "stop": StopMsg,
+}
+HEADER: Final = ("v", "kind", "src", "seq", "t")
+BODY: Final[dict[str, tuple[str, ...]]] = {
+    "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
+}
+VECTOR_KEYS: Final = frozenset({"phi", "p", "vel"})
+AGENT_KINDS: Final = ("phi", "pose")
+NAMED_KINDS: Final = ("target", "start", "stop")
+NAMES: Final = "['launcher', 'target', 'world']"  # how a reason lists the named senders
+
+# One valid wire map per kind; tests change one thing at a time.
+VALID: Final[dict[str, dict[str, Any]]] = {
+    "phi": {"v": 1, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]},
+    "pose": {"v": 1, "kind": "pose", "src": 2, "seq": 0, "t": 0.25, "p": [1.0, -2.0, 3.5]},
+    "target": {"v": 1, "kind": "target", "src": "target", "seq": 4, "t": 2.0,
+               "p": [0.5, 0.0, -1.0], "vel": [1.0, 0.25, 0.0]},
+    "start": {"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.7e9, "scale": 0.5},
+    "stop": {"v": 1, "kind": "stop", "src": "launcher", "seq": 1, "t": 20.0},
+}
+
+VECTORS: Final = [(k, f) for k in KINDS for f in BODY[k] if f in VECTOR_KEYS]
+SCALARS: Final = [(k, f) for k in KINDS for f in ("t", *BODY[k]) if f not in VECTOR_KEYS]
+FIELDS: Final = [(k, f) for k in KINDS for f in HEADER[2:] + BODY[k]]  # the constructor's fields
+
+class _Missing:
+    def __repr__(self) -> str:
+        return "MISSING"
+
+
+MISSING: Final = _Missing()
+
+
+def wire(kind: str, /, **changes: Any) -> dict[str, Any]:
+    """The valid map of ``kind`` with some keys changed (or removed, given MISSING)."""
+    d = {k: list(v) if isinstance(v, list) else v for k, v in VALID[kind].items()}
+    for key, value in changes.items():
+        if value is MISSING:
+            del d[key]
+        else:
+            d[key] = value
+    return d
+
+
+def pack(obj: object) -> bytes:
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+def py_name(key: str) -> str:
+    """The attribute a wire key is stored in (the target's velocity is ``v``)."""
+    return "v" if key == "vel" else key
+
+
+def build(kind: str, /, **changes: Any) -> Message:
+    """Construct a message of ``kind`` from its valid fields, some changed (wire names)."""
+    fields = {py_name(k): v for k, v in wire(kind, **changes).items() if k not in ("v", "kind")}
+    msg: Message = CLASSES[kind](**fields)
+    return msg
+
+
+def refused(payload: Any, **kwargs: Any) -> str:
+    """The reason ``decode`` gives for refusing ``payload``."""
+    with pytest.raises(MalformedMessage) as info:
+        decode(payload, **kwargs)
+    assert str(info.value) == info.value.reason
+    return info.value.reason
+
+
+def refused_by_constructor(kind: str, key: str, value: object) -> str:
+    """The reason the constructor of ``kind`` gives for ``value`` in field ``key``."""
+    with pytest.raises(MalformedMessage) as info:
+        build(kind, **{key: value})
+    assert str(info.value) == info.value.reason
+    return info.value.reason
+
+
+def refused_both_ways(kind: str, key: str, value: object) -> str:
+    """Decode and the constructor refuse ``value`` in ``key`` with the same reason."""
+    reason = refused(pack(wire(kind, **{key: value})))
+    assert refused_by_constructor(kind, key, value) == reason
+    return reason
+
+
+def shown(x: object) -> str:
+    """How a reason shows a value: its repr, cut to 60 characters."""
+    r = repr(x)
+    return r if len(r) <= 60 else r[:57] + "..."
+
+
+def case_id(value: object) -> str:
+    """A plain test id (mutmut passes ids back to pytest, which chokes on escapes)."""
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", shown(value))[:20]
+
+
+# -- constants ----------------------------------------------------------------
+
+
+def test_documented_constants() -> None:
+    assert VERSION == 1
+    assert MAX_BYTES == 1024
+    assert MAX_INT == 2**64 - 1
+    assert NAMED_SENDERS == {"target", "launcher", "world"}
+    assert {kind: CLASSES[kind].kind for kind in KINDS} == {kind: kind for kind in KINDS}
+
+
+# -- round trips --------------------------------------------------------------
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+number = finite | st.integers(min_value=-(2**63), max_value=2**64 - 1)  # ints travel where floats do
+vec3 = st.tuples(number, number, number)
+agent = st.integers(min_value=1, max_value=MAX_INT)
+named = st.sampled_from(sorted(NAMED_SENDERS))
+seq = st.integers(min_value=0, max_value=MAX_INT)
+scale = st.floats(min_value=5e-324, allow_infinity=False) | st.integers(min_value=1, max_value=2**64 - 1)
+
+MESSAGES: Final[dict[str, st.SearchStrategy[Message]]] = {
+    "phi": st.builds(PhiMsg, agent, seq, number, vec3),
+    "pose": st.builds(PoseMsg, agent, seq, number, vec3),
+    "target": st.builds(TargetMsg, named, seq, number, vec3, vec3),
+    "start": st.builds(StartMsg, named, seq, number, number, scale),
+    "stop": st.builds(StopMsg, named, seq, number),
+}
+
+
+def wire_of(msg: Message) -> dict[str, Any]:
+    """The map ``encode`` should write for ``msg``, from its public attributes."""
+    d: dict[str, Any] = {"v": VERSION, "kind": msg.kind, "src": msg.src, "seq": msg.seq, "t": msg.t}
+    for key in BODY[msg.kind]:
+        value = getattr(msg, py_name(key))
+        d[key] = list(value) if key in VECTOR_KEYS else value
+    return d
+
+
+def assert_normalised(msg: Message) -> None:
+    """Every field has its documented Python type."""
+    assert type(msg.src) is (int if msg.kind in AGENT_KINDS else str)
+    assert type(msg.seq) is int
+    for key in ("t", *BODY[msg.kind]):
+        value = getattr(msg, py_name(key))
+        if key in VECTOR_KEYS:
+            assert type(value) is tuple and len(value) == 3
+            assert all(type(x) is float and math.isfinite(x) for x in value)
+        else:
+            assert type(value) is float and math.isfinite(value)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@settings(derandomize=True, database=None, max_examples=60)
+@given(data=st.data())
+def test_round_trip(kind: str, data: st.DataObject) -> None:
+    msg = data.draw(MESSAGES[kind])
+    assert type(msg) is CLASSES[kind]
+    assert_normalised(msg)
+    payload = encode(msg)
+    assert type(payload) is bytes and len(payload) <= MAX_BYTES
+    assert msgpack.unpackb(payload) == wire_of(msg)
+    for received in (payload, bytearray(payload), memoryview(payload)):
+        back = decode(received, expect_kind=kind, expect_src=msg.src)
+        assert type(back) is CLASSES[kind]
+        assert back == msg
+        assert_normalised(back)
+    assert decode(payload) == msg
+    assert encode(decode(payload)) == payload
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@settings(derandomize=True, database=None, max_examples=40)
+@given(data=st.data())
+def test_any_valid_map_decodes_to_its_values(kind: str, data: st.DataObject) -> None:
+    # Built directly as a map, with ints where floats go: decode normalises.
+    d = wire(kind)
+    d["src"] = data.draw(agent if kind in AGENT_KINDS else named)
+    d["seq"] = data.draw(seq)
+    for key in ("t", *BODY[kind]):
+        d[key] = list(data.draw(vec3)) if key in VECTOR_KEYS else data.draw(scale if key == "scale" else number)
+    msg = decode(pack(d))
+    assert_normalised(msg)
+    for key in ("t", *BODY[kind]):  # ints arrive as the floats they round to
+        d[key] = [float(x) for x in d[key]] if key in VECTOR_KEYS else float(d[key])
+    assert wire_of(msg) == d
+
+
+def test_bounds_of_ints_are_accepted() -> None:
+    for kind in KINDS:
+        for s in (0, 1, MAX_INT):
+            assert decode(pack(wire(kind, seq=s))).seq == s
+    for kind in AGENT_KINDS:
+        for src in (1, 2, MAX_INT):
+            assert decode(pack(wire(kind, src=src)), expect_src=src).src == src
+    for kind in NAMED_KINDS:
+        for name in sorted(NAMED_SENDERS):
+            assert decode(pack(wire(kind, src=name)), expect_src=name).src == name
+
+
+@pytest.mark.parametrize("value", [5e-324, 1e-9, 1, 1.0, 1e300])
+def test_any_positive_scale_is_accepted(value: float) -> None:
+    msg = decode(pack(wire("start", scale=value)))
+    assert isinstance(msg, StartMsg) and msg.scale == value and type(msg.scale) is float
+
+
+def test_numpy_values_are_normalised_by_the_constructors() -> None:
+    phi = PhiMsg(np.int64(1), np.uint64(MAX_INT), np.float32(0.5), np.array([1, 0, 0]))
+    assert phi == PhiMsg(1, MAX_INT, 0.5, (1.0, 0.0, 0.0))
+    assert type(phi.src) is int and type(phi.seq) is int and type(phi.t) is float
+    assert all(type(x) is float for x in phi.phi)
+    target = TargetMsg("target", np.int8(0), np.float64(1.0), np.array([0.5, 1.5, 2.5]),
+                       (np.float32(1.0), np.int16(2), 3))
+    assert target.p == (0.5, 1.5, 2.5) and target.v == (1.0, 2.0, 3.0)
+    assert all(type(x) is float for x in target.p + target.v)
+    start = StartMsg("launcher", 0, 0, np.float64(1.7e9), np.int32(2))
+    assert type(start.t) is float and type(start.epoch) is float and start.scale == 2.0
+    assert type(start.scale) is float
+    for msg in (phi, target, start):
+        assert decode(encode(msg)) == msg
+
+
+# -- header: version and kind -------------------------------------------------
+
+BAD_VERSIONS: Final = [0, 2, -1, VERSION + 1, 1.0, True, "1", None, [1], {"v": 1}, b"\x01"]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("value", [*BAD_VERSIONS, MISSING], ids=case_id)
+def test_wrong_version(kind: str, value: object) -> None:
+    got = None if value is MISSING else value
+    assert refused(pack(wire(kind, v=value))) == f"field 'v': expected schema version 1, got {shown(got)}"
+
+
+BAD_KINDS: Final = ["telemetry", "", "PHI", "Phi", " phi", "phi ", "agent", "v", 1, None, True, b"phi",
+                    ["phi"], {"phi": 1}]
+
+
+@pytest.mark.parametrize("value", [*BAD_KINDS, MISSING], ids=case_id)
+def test_unknown_kind(value: object) -> None:
+    got = None if value is MISSING else value
+    assert refused(pack(wire("phi", kind=value))) == f"field 'kind': unknown kind {shown(got)}"
+    # Even where a kind is expected, an unknown one is reported as unknown.
+    assert refused(pack(wire("phi", kind=value)), expect_kind="phi") == f"field 'kind': unknown kind {shown(got)}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("other", KINDS)
+def test_expect_kind(kind: str, other: str) -> None:
+    payload = pack(wire(kind))
+    if kind == other:
+        assert decode(payload, expect_kind=other).kind == kind
+    else:
+        assert refused(payload, expect_kind=other) == f"field 'kind': expected {other!r}, got {kind!r}"
+
+
+# -- the key set: missing and extra fields ------------------------------------
+
+
+@pytest.mark.parametrize(("kind", "key"), [(k, f) for k in KINDS for f in HEADER[2:] + BODY[k]])
+def test_each_field_missing(kind: str, key: str) -> None:
+    assert refused(pack(wire(kind, **{key: MISSING}))) == f"'{kind}' message: missing ['{key}']"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_missing_fields_are_listed_sorted(kind: str) -> None:
+    d = {"v": 1, "kind": kind}
+    names = sorted(set(HEADER[2:] + BODY[kind]))
+    assert refused(pack(d)) == f"'{kind}' message: missing {names}"
+
+
+@pytest.mark.parametrize(
+    ("kind", "extra"),
+    [(k, e) for k in KINDS for e in ("extra", "v2", "", "V", "phi", "p", "vel", "epoch", "scale") if e not in VALID[k]],
+)
+def test_extra_fields_are_refused(kind: str, extra: str) -> None:
+    # Another kind's field is as unexpected as an unknown one.
+    assert refused(pack(wire(kind, **{extra: 0.0}))) == f"'{kind}' message: unexpected ['{extra}']"
+
+
+def test_missing_and_extra_together() -> None:
+    reason = refused(pack(wire("target", vel=MISSING, v_=[0, 0, 0], seq=MISSING, zz=1, a=2)))
+    assert reason == "'target' message: missing ['seq', 'vel'], unexpected ['a', 'v_', 'zz']"
+    # The key set is checked before any value: a wrong value is not reported yet.
+    assert refused(pack(wire("phi", phi="x", zz=1))) == "'phi' message: unexpected ['zz']"
+
+
+# -- wrong types, field by field ----------------------------------------------
+
+# Values of the wrong type for a number (or for a sender id); "nested" ones too.
+WRONG_TYPES: Final = ["1", "", "nan", True, False, None, [], [1.0], [1, 2, 3], {}, {"x": 1.0}, b"1",
+                      [[1.0, 2.0, 3.0]], {"p": [1, 2, 3]}, msgpack.ExtType(5, b"x")]
+
+
+def wrong_type_reason(kind: str, key: str, value: object) -> str:
+    """The documented reason for a value of the wrong type in ``key``."""
+    if key == "src":
+        return f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {shown(value)}"
+    if key == "seq":
+        return f"field 'seq': expected an int >= 0, got {shown(value)}"
+    if key in VECTOR_KEYS:
+        if isinstance(value, list):
+            if len(value) != 3:
+                return f"field {key!r}: expected 3 finite floats, got {len(value)} items"
+            return f"field {key!r}: expected 3 finite floats, got {shown(value[0])}"
+        return f"field {key!r}: expected 3 finite floats, got {shown(value)}"
+    return f"field {key!r}: expected a finite float, got {shown(value)}"
+
+
+@pytest.mark.parametrize(
+    ("kind", "key", "value"),
+    [(k, f, x) for (k, f) in FIELDS for x in WRONG_TYPES if not (f in VECTOR_KEYS and x == [1, 2, 3])],
+    ids=case_id,
+)
+def test_wrong_type(kind: str, key: str, value: object) -> None:
+    assert refused_both_ways(kind, key, value) == wrong_type_reason(kind, key, value)
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("value", [1.0, 0.5, -1.0, math.nan], ids=case_id)
+def test_float_is_not_a_seq_or_id(kind: str, value: float) -> None:
+    # seq and src are ints; a float, even a whole one, is refused.
+    assert refused_both_ways(kind, "seq", value) == f"field 'seq': expected an int >= 0, got {shown(value)}"
+    generic = f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {shown(value)}"
+    assert refused_both_ways(kind, "src", value) == generic
+
+
+def test_a_long_value_is_cut_in_the_reason() -> None:
+    fits, cut = "x" * 58, "x" * 59  # reprs of 60 and 61 characters
+    assert refused_both_ways("stop", "t", fits) == f"field 't': expected a finite float, got '{fits}'"
+    assert refused_both_ways("stop", "t", cut) == f"field 't': expected a finite float, got '{'x' * 56}..."
+    long = "y" * 500
+    assert refused_both_ways("pose", "p", [0, 0, long]) == f"field 'p': expected 3 finite floats, got '{'y' * 56}..."
+    assert refused_both_ways("pose", "p", long) == f"field 'p': expected 3 finite floats, got '{'y' * 56}..."
+
+
+# -- out of range -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("value", [-1, -2, -(2**63)])
+def test_negative_seq(kind: str, value: int) -> None:
+    assert refused_both_ways(kind, "seq", value) == f"field 'seq': expected an int >= 0, got {value}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("value", [MAX_INT + 1, 2**100])
+def test_ints_beyond_msgpack_cannot_be_constructed(kind: str, value: int) -> None:
+    # msgpack carries no such int, so only a Python caller can try; a message
+    # that exists must encode.
+    assert refused_by_constructor(kind, "seq", value) == f"field 'seq': expected an int >= 0, got {value}"
+    with pytest.raises(MalformedMessage) as info:
+        build(kind, src=value)
+    assert info.value.reason == f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {value}"
+
+
+@pytest.mark.parametrize("kind", AGENT_KINDS)
+@pytest.mark.parametrize("value", [0, -1, -(2**63), "mallory", "agent-3", "3", ""], ids=case_id)
+def test_invalid_sender_id(kind: str, value: object) -> None:
+    reason = f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {shown(value)}"
+    assert refused_both_ways(kind, "src", value) == reason
+
+
+@pytest.mark.parametrize("kind", AGENT_KINDS)
+@pytest.mark.parametrize("name", sorted(NAMED_SENDERS))
+def test_agent_kinds_come_from_an_agent(kind: str, name: str) -> None:
+    reason = f"field 'src': a {kind!r} message comes from an agent id, got {name!r}"
+    assert refused_both_ways(kind, "src", name) == reason
+
+
+@pytest.mark.parametrize("kind", NAMED_KINDS)
+@pytest.mark.parametrize("value", [1, 2, MAX_INT])
+def test_named_kinds_come_from_a_named_sender(kind: str, value: int) -> None:
+    reason = f"field 'src': a {kind!r} message comes from {NAMES}, got {value!r}"
+    assert refused_both_ways(kind, "src", value) == reason
+    # A numpy id is shown as the int it is.
+    assert refused_by_constructor(kind, "src", np.int64(value % 2**63)) == (
+        f"field 'src': a {kind!r} message comes from {NAMES}, got {value % 2**63!r}")
+
+
+@pytest.mark.parametrize("kind", NAMED_KINDS)
+@pytest.mark.parametrize("value", [0, -1, "mallory", "Target", "", "agent"], ids=case_id)
+def test_invalid_named_sender(kind: str, value: object) -> None:
+    reason = f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {shown(value)}"
+    assert refused_both_ways(kind, "src", value) == reason
+
+
+@pytest.mark.parametrize("value", [0, 0.0, -0.0, -1, -1e-300, -math.pi])
+def test_scale_must_be_positive(value: float) -> None:
+    reason = refused_both_ways("start", "scale", value)
+    assert reason == f"field 'scale': expected a float > 0, got {float(value)!r}"
+
+
+# -- non-finite values, every scalar and every vector position ---------------
+
+NON_FINITE: Final = [math.nan, math.inf, -math.inf]
+
+
+@pytest.mark.parametrize(("kind", "key"), SCALARS)
+@pytest.mark.parametrize("value", NON_FINITE, ids=repr)
+def test_non_finite_scalar(kind: str, key: str, value: float) -> None:
+    assert refused_both_ways(kind, key, value) == f"field {key!r}: expected a finite float, got {value!r}"
+    assert refused_by_constructor(kind, key, np.float64(value)).startswith(f"field {key!r}: expected a finite float")
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("position", [0, 1, 2], ids=["x", "y", "z"])
+@pytest.mark.parametrize("value", NON_FINITE, ids=repr)
+@pytest.mark.parametrize("others", [(0.5, -2.0), (1, 0)], ids=["floats", "ints"])
+def test_non_finite_in_each_vector_position(
+    kind: str, key: str, position: int, value: float, others: tuple[float, float]
+) -> None:
+    vec: list[Any] = list(others)
+    vec.insert(position, value)
+    reason = f"field {key!r}: expected 3 finite floats, got {value!r}"
+    assert refused_both_ways(kind, key, vec) == reason
+    assert refused_by_constructor(kind, key, tuple(vec)) == reason
+    assert refused_by_constructor(kind, key, np.array(vec, dtype=float)) == reason
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("position", [0, 1, 2], ids=["x", "y", "z"])
+@pytest.mark.parametrize("value", ["1", "1.0", "nan", True, False, None, [1.0], {}, b"1",
+                                   msgpack.ExtType(1, b"")], ids=case_id)
+def test_wrong_type_in_each_vector_position(kind: str, key: str, position: int, value: object) -> None:
+    for others in ([0.5, -2.0], [1, 0]):
+        vec = [*others[:position], value, *others[position:]]
+        reason = f"field {key!r}: expected 3 finite floats, got {shown(value)}"
+        assert refused_both_ways(kind, key, vec) == reason
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("position", [0, 1, 2], ids=["x", "y", "z"])
+def test_numpy_item_in_each_vector_position(kind: str, key: str, position: int) -> None:
+    for good, bad in [(np.float64(2.5), np.float64(math.inf)), (np.int32(2), np.bool_(True)),
+                      (np.float32(2.5), np.float32(math.nan))]:
+        vec: list[Any] = [0.5, 1, -2.0]
+        vec[position] = good
+        msg = build(kind, **{key: tuple(vec)})
+        assert getattr(msg, py_name(key))[position] == float(good)
+        assert all(type(x) is float for x in getattr(msg, py_name(key)))
+        vec[position] = bad
+        assert refused_by_constructor(kind, key, tuple(vec)) == (
+            f"field {key!r}: expected 3 finite floats, got {shown(bad)}")
+
+
+@pytest.mark.parametrize(("kind", "key"), [*SCALARS, *VECTORS])
+def test_int_too_large_for_a_float(kind: str, key: str) -> None:
+    # Only a Python caller can pass such an int; it is not a finite float.
+    huge = 10**400
+    if key in VECTOR_KEYS:
+        for position in range(3):
+            vec: list[Any] = [0, 0, 0]
+            vec[position] = huge
+            assert refused_by_constructor(kind, key, vec) == (
+                f"field {key!r}: expected 3 finite floats, got {shown(huge)}")
+    else:
+        assert refused_by_constructor(kind, key, huge) == f"field {key!r}: expected a finite float, got {shown(huge)}"
+
+
+# -- vector shape --------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("length", [0, 1, 2, 4, 5])
+def test_wrong_vector_length(kind: str, key: str, length: int) -> None:
+    vec = [0.5] * length
+    reason = f"field {key!r}: expected 3 finite floats, got {length} items"
+    assert refused_both_ways(kind, key, vec) == reason
+    assert refused_by_constructor(kind, key, tuple(vec)) == reason
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("value", ["abc", "1.0", b"abc", 1.0, 3, None, True, {"x": 0, "y": 0, "z": 0}],
+                         ids=case_id)
+def test_vector_that_is_not_a_list(kind: str, key: str, value: object) -> None:
+    reason = f"field {key!r}: expected 3 finite floats, got {shown(value)}"
+    assert refused_both_ways(kind, key, value) == reason
+
+
+@pytest.mark.parametrize(("kind", "key"), VECTORS)
+@pytest.mark.parametrize("shape", [(2,), (4,), (0,), (3, 1), (1, 3), ()])
+def test_array_of_wrong_shape(kind: str, key: str, shape: tuple[int, ...]) -> None:
+    arr = np.ones(shape)
+    reason = f"field {key!r}: expected 3 finite floats, got {shown(arr)}"
+    assert refused_by_constructor(kind, key, arr) == reason
+
+
+# -- size, top level, bytes ---------------------------------------------------
+
+
+def padded(size: int) -> bytes:
+    """A msgpack map of exactly ``size`` bytes: a valid phi plus a ``pad`` string."""
+    base = len(pack(wire("phi", pad="")))
+    for n in range(size - base, 0, -1):
+        payload = pack(wire("phi", pad="x" * n))
+        if len(payload) == size:
+            return payload
+    raise AssertionError(f"no pad gives {size} bytes")
+
+
+def test_payload_at_the_limit_is_parsed() -> None:
+    payload = padded(MAX_BYTES)
+    assert len(payload) == MAX_BYTES
+    for received in (payload, bytearray(payload), memoryview(payload)):
+        assert refused(received) == "'phi' message: unexpected ['pad']"
+
+
+def test_payload_over_the_limit_is_refused_unparsed() -> None:
+    payload = padded(MAX_BYTES + 1)
+    for received in (payload, bytearray(payload), memoryview(payload)):
+        assert refused(received) == f"payload: {MAX_BYTES + 1} bytes is over the limit of {MAX_BYTES}"
+    assert refused(b"\xc1" * 5000) == f"payload: 5000 bytes is over the limit of {MAX_BYTES}"
+
+
+def test_memoryview_size_is_in_bytes_not_items() -> None:
+    words = memoryview(array("I", [0] * 257))  # 257 items, 1028 bytes
+    assert refused(words) == f"payload: 1028 bytes is over the limit of {MAX_BYTES}"
+
+
+@pytest.mark.parametrize("value", ["payload", None, 3, [1, 2], {"v": 1}, array("B", b"\x80")], ids=case_id)
+def test_payload_that_is_not_bytes(value: object) -> None:
+    assert refused(value) == f"payload: expected bytes, got {type(value).__name__}"
+
+
+@pytest.mark.parametrize("value", [[1, 2, 3], [], 3, 3.0, -1, "phi", b"phi", None, True, msgpack.ExtType(1, b"x"),
+                                   [VALID["phi"]]], ids=case_id)
+def test_top_level_that_is_not_a_map(value: object) -> None:
+    assert refused(pack(value)) == f"payload: expected a msgpack map, got {type(msgpack.unpackb(pack(value))).__name__}"
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_truncation_is_refused(kind: str) -> None:
+    payload = encode(build(kind))
+    for cut in range(len(payload)):
+        assert refused(payload[:cut]).startswith("payload: not one msgpack object (")
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_trailing_bytes_are_refused(kind: str) -> None:
+    payload = encode(build(kind))
+    for tail in (b"\x00", b"\xc0", payload):
+        assert refused(payload + tail).startswith("payload: not one msgpack object (ExtraData: ")
+
+
+def test_parser_errors_name_the_exception() -> None:
+    assert refused(b"\xc1") == "payload: not one msgpack object (FormatError)"  # an error with no message
+    assert refused(b"").startswith("payload: not one msgpack object (ValueError: ")
+    assert refused(b"").endswith(")")
+    assert refused(pack({1: 2})).startswith("payload: not one msgpack object (ValueError: ")
+
+
+CATEGORIES: Final = {"payload", "field 'v'", "field 'kind'", *(f"field {f!r}" for f in HEADER[2:]),
+                     *(f"field {f!r}" for k in KINDS for f in BODY[k]), *(f"{k!r} message" for k in KINDS)}
+
+
+def test_random_bytes_are_refused_with_a_known_category() -> None:
+    rng = random.Random(8)
+    valid = [encode(build(kind)) for kind in KINDS]
+    for i in range(3000):
+        if i % 2:
+            payload = rng.randbytes(rng.randrange(0, 40))
+        else:  # a valid payload with a few bytes changed: reaches the field checks
+            payload = bytearray(rng.choice(valid))
+            for _ in range(rng.randrange(1, 4)):
+                payload[rng.randrange(len(payload))] = rng.randrange(256)
+            payload = bytes(payload)
+        try:
+            msg = decode(payload)
+        except MalformedMessage as exc:
+            assert exc.reason.split(":")[0] in CATEGORIES, exc.reason
+        else:
+            assert decode(encode(msg)) == msg
+
+
+# -- the sender the key expression names --------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("kind", "src", "expected"),
+    [
+        ("phi", 3, 4),
+        ("phi", 3, "3"),
+        ("pose", 1, True),  # equal as numbers, but a bool is not an id
+        ("pose", 2, 2.0),
+        ("phi", 3, "target"),
+        ("target", "target", "launcher"),
+        ("start", "launcher", "world"),
+        ("stop", "launcher", 1),
+    ],
+    ids=case_id,
+)
+def test_expect_src_mismatch(kind: str, src: object, expected: object) -> None:
+    payload = pack(wire(kind, src=src))
+    reason = f"field 'src': expected {expected!r} (from the key expression), got {src!r}"
+    assert refused(payload, expect_src=expected) == reason
+    assert refused(payload, expect_kind=kind, expect_src=expected) == reason
+    assert decode(payload, expect_src=src).src == src
+    assert decode(payload, expect_src=None).src == src
+
+
+def test_checks_run_in_order_from_payload_to_sender() -> None:
+    # Each problem hides the ones after it: payload, version, kind, expected
+    # kind, key set, field values, expected sender.
+    assert refused(pack(wire("phi", v=2, kind="x", zz=1))).startswith("field 'v':")
+    assert refused(pack(wire("phi", kind="x", zz=1))).startswith("field 'kind': unknown")
+    assert refused(pack(wire("phi", zz=1)), expect_kind="pose") == "field 'kind': expected 'pose', got 'phi'"
+    assert refused(pack(wire("phi", zz=1, src=0)), expect_src=4).startswith("'phi' message:")
+    assert refused(pack(wire("phi", src=0)), expect_src=4).startswith("field 'src': expected an agent id")
+    assert refused(pack(wire("phi", phi=[0, 0]))).startswith("field 'phi':")
+
+
+# -- encode --------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("value", ["x", None, VALID["phi"], 3], ids=case_id)
+def test_encode_refuses_what_is_not_a_message(value: object) -> None:
+    with pytest.raises(TypeError) as info:
+        encode(value)  # type: ignore[arg-type]
+    assert str(info.value) == f"not a message: {shown(value)}"
