@@ -58,6 +58,7 @@ from swarm.transport import (
 
 log = logging.getLogger("swarm.run")
 START_LEAD = 0.3  # wall seconds between the start message and the epoch
+WORLD_DRAIN_WAIT = 22.0  # wall s past the end for a world still draining (world.process.DRAIN, plus slack)
 READY_TIMEOUT = 60.0
 
 
@@ -260,8 +261,13 @@ class Launcher:
             if self.stop_requested:
                 status = f"stopped by {self.stop_requested}"
                 break
-            if all(c.poll() is not None for c in self.children) or now >= end_wall:
+            if all(c.poll() is not None for c in self.children):
                 break
+            if now >= end_wall:
+                # A world that fell behind is still relaying what the agents sent: let it finish.
+                draining = any(c.role == "world" and c.poll() is None for c in self.children)
+                if not draining or now >= end_wall + WORLD_DRAIN_WAIT:
+                    break
             self._serve_faults()
             if now - last_cpu >= 1.0:  # a running child's CPU (the OS adds it to ours once it has exited)
                 for c in self.children:
@@ -470,10 +476,11 @@ class LiveStatus:
             return
         if isinstance(status, dict):
             self.world = status
-            lag = status.get("lag")
-            if isinstance(lag, (int, float)) and not isinstance(lag, bool):
+            lags = [v for v in (status.get("lag"), status.get("input_lag"))
+                    if isinstance(v, (int, float)) and not isinstance(v, bool)]
+            if lags:  # behind on output (copies past due) or on input (messages queued before it)
                 with self._ticks_lock:
-                    self.ticks.world_lag = float(lag)
+                    self.ticks.world_lag = float(max(lags))
 
     def summary(self) -> str:
         w = self.world

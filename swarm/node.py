@@ -176,9 +176,13 @@ class Node:
 
         self._undeclare.append(self.session.declare_queryable(key, on_query))
 
-    def publisher(self, key: str) -> zenoh.Publisher:
+    def publisher(self, key: str, *, lossless: bool = True) -> zenoh.Publisher:
+        """A publisher on ``key``. ``lossless``: the data path's congestion control blocks
+        instead of dropping (Zenoh's default), so no message vanishes inside Zenoh when a
+        queue is full; the sender waits, and a run that falls behind says so (swarm.overload)."""
         assert self.session is not None
-        pub = self.session.declare_publisher(key)
+        control = zenoh.CongestionControl.BLOCK if lossless else zenoh.CongestionControl.DROP
+        pub = self.session.declare_publisher(key, congestion_control=control)
         self._undeclare.append(pub)
         return pub
 

@@ -67,7 +67,7 @@ class Overload:
         if self.skipped:
             out.append(f"{self.skipped} ticks skipped")
         if self.world_lag_p99 is not None and self.world_lag_p99 > WORLD_LAG_PERIODS * self.period:
-            out.append(f"the world's copies {1e3 * self.world_lag_p99 / self.scale:.0f} ms (wall, p99) behind")
+            out.append(f"the world {1e3 * self.world_lag_p99 / self.scale:.0f} ms (wall, p99) behind")
         return out
 
     def text(self) -> str:

@@ -38,7 +38,7 @@ def test_a_skipped_tick_or_a_lagging_world_is_overload() -> None:
     lag = np.r_[np.zeros(98), 2 * PERIOD, 2 * PERIOD]
     behind = O.assess({1: ticks(50)}, lag, period=PERIOD, scale=0.5)
     assert behind.world_lag_p99 is not None and behind.world_lag_p99 > PERIOD and behind.overloaded
-    assert "world's copies 80 ms (wall, p99) behind" in behind.text()  # 2 periods = 40 ms simulated = 80 ms wall
+    assert "the world 80 ms (wall, p99) behind" in behind.text()  # 2 periods = 40 ms simulated = 80 ms wall
     assert not O.assess({1: ticks(50)}, np.zeros(100), period=PERIOD, scale=1.0).overloaded
 
 

@@ -107,7 +107,7 @@ class Session:
         self.queryables[key] = callback
         return SimpleNamespace(undeclare=lambda: None)
 
-    def declare_publisher(self, key: str) -> Publisher:
+    def declare_publisher(self, key: str, congestion_control: Any = None) -> Publisher:
         return Publisher(self, key)
 
     def put(self, key: str, payload: bytes, on_read: Callable[[], None] | None = None) -> int:
@@ -243,7 +243,7 @@ def make_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *overrides: str) -
     lock = Condition(wall, node.clock)  # type: ignore[arg-type]
     world.lock = lock  # type: ignore[assignment]
     # The status period on the fake wall; a monotonic clock's origin is arbitrary: here it starts at 0.
-    monkeypatch.setattr(process, "time", SimpleNamespace(monotonic=lambda: wall.t - EPOCH))
+    monkeypatch.setattr(process, "time", SimpleNamespace(monotonic=lambda: wall.t - EPOCH, perf_counter=lambda: wall.t))
     return Rig(world, node, node.session, wall, lock)  # type: ignore[arg-type]
 
 
@@ -476,6 +476,7 @@ def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch:
     overheads = [m["overhead"] for m in r.records("msg")]
     assert overheads == [0.125, 0.25, 0.4375, 0.5625]
     assert r.statuses()[-1]["lag"] == 0.5625  # how far behind the latest copy went out, for the status line
+    assert r.statuses()[-1]["put_wait"] == 4 * 0.0625  # wall s in put: the back-pressure of a full queue
     assert 0.0 in r.lock.waits and all(w >= 0.0 for w in r.lock.waits)
 
 
@@ -515,13 +516,14 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
         "kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 9, "t_sent": 0.75, "outcome": "in_flight",
         "delay": 5.0, "distance": D23})] * 2
     statuses = r.statuses()
-    assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, "lag": 0.0}
+    idle = {"lag": 0.0, "input_lag": 0.0, "put_wait": 0.0}
+    assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, **idle}
     final = statuses.pop()
-    assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2, "lag": 0.0}
+    assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2, **idle}
     assert UNTIL < final["t"] <= UNTIL + STATUS_PERIOD * SCALE
     # While running: at the start, then at the first wake-up at least STATUS_PERIOD wall seconds after the last.
     assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25]
-    assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2, "lag": 0.0}
+    assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2, **idle}
 
 
 def test_the_loop_stops_at_once_when_told(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -594,3 +596,28 @@ def test_the_command_line(capsys: pytest.CaptureFixture[str], monkeypatch: pytes
     assert kw["level"] == logging.INFO and kw["stream"] is sys.stderr
     line = logging.Formatter(kw["format"]).format(logging.makeLogRecord({"levelname": "WARNING", "msg": "late"}))
     assert line == "world: WARNING: late"
+
+
+def test_a_world_behind_at_the_end_drains_what_still_reaches_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.1")
+    # A loaded world hears the agents' last ticks after the end: each is relayed and recorded, its
+    # copies (due after the end) left in flight; the loop stops once input has been quiet for QUIET.
+    r.lock.at(UNTIL + 0.25, lambda: r.phi(2, 100, 1.9))
+    r.lock.at(UNTIL + 0.5, lambda: r.phi(3, 100, 1.95))
+    r.run()
+    assert [(s["src"], s["seq"], s["t_recv"]) for s in r.records("sent")] == [(2, 100, UNTIL + 0.25), (3, 100, UNTIL + 0.5)]
+    assert r.statuses()[-1]["input_lag"] == UNTIL + 0.5 - 1.95  # the last phi reached the world this late
+    assert {(m["src"], m["outcome"]) for m in r.records("msg")} == {(2, "in_flight"), (3, "in_flight")}
+    stop = r.node.stop_reason, r.wall.t - r.node.clock.wall_at(UNTIL + 0.5)
+    assert stop[0] == "duration reached" and process.QUIET <= stop[1] <= process.QUIET * 1.5
+
+
+def test_draining_ends_after_DRAIN_even_if_input_keeps_coming(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch)
+    monkeypatch.setattr(process, "DRAIN", 0.5)
+    for k in range(40):  # a message every 0.05 wall s after the end, for 1 wall s
+        r.lock.at(UNTIL + 0.1 * (k + 1), lambda k=k: r.phi(2, 200 + k, 1.9))
+    r.run()
+    sent_after = [s["t_recv"] for s in r.records("sent")]
+    assert sent_after and max(sent_after) <= UNTIL + (0.5 + process.QUIET) * SCALE
+    assert r.node.stop_reason == "duration reached" and len(sent_after) < 40

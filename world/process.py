@@ -44,6 +44,11 @@ from world.relay import Delivery, Record, Relay
 log = logging.getLogger("world")
 STATUS_PERIOD = 0.5  # wall seconds between status messages for the launcher
 GRACE = 0.5  # sim seconds after the duration to let in-flight copies land
+# After that, a world that fell behind keeps handling the messages still reaching it (the
+# agents' last ticks) until none has come for QUIET wall seconds, at most DRAIN: so that what
+# the agents sent is relayed and recorded, not lost with the stop.
+QUIET = 0.2
+DRAIN = 20.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,7 +78,14 @@ class World:
         self.meta: dict[tuple[str, Any, int, int], tuple[float, float, int]] = {}
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
         self.dropped: dict[str, int] = {}
-        self.lag = 0.0  # how late (sim s) the latest copy went out beyond its due time, for the status
+        # How far behind the world is, for the status: the latest copy's publish time beyond its due
+        # time, and the latest phi's arrival beyond its sender's stamp (input queued in Zenoh); and the
+        # wall seconds spent in put, waiting on a full queue (congestion control blocks: back-pressure).
+        self.lag = 0.0
+        self.input_lag = 0.0
+        self.put_wait = 0.0
+        self.last_input = -math.inf  # when a message last reached the world (monotonic wall s)
+        self.until = sc.duration + GRACE
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -82,7 +94,7 @@ class World:
         node, keys, n = self.node, self.node.keys, self.node.scenario.n
         self.out = {("phi", j): node.publisher(keys.phi_in(j)) for j in range(1, n + 1)}
         self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
-        self.status_pub = node.publisher(keys.status_world)
+        self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
         agent_of_pose = lambda key: keys.agent_of(key, "pose")  # noqa: E731
         node.subscribe(keys.pose_out_all, "pose", self._on_pose, src_from_key=agent_of_pose)
         node.subscribe(keys.phi_out_all, "phi", self._on_phi, src_from_key=lambda key: keys.agent_of(key, "phi"))
@@ -111,13 +123,16 @@ class World:
 
     # -- inputs (Zenoh callback threads) -----------------------------------
     def _on_pose(self, msg: M.PoseMsg, key: str) -> None:
+        self.last_input = time.monotonic()
         with self.lock:
             self.relay.update_pose(msg.src, msg.p, msg.t)
 
     def _on_phi(self, msg: M.PhiMsg, key: str) -> None:
         if self.node.stopping.is_set():
             return  # the accounting classifies what arrives after the world stopped
+        self.last_input = time.monotonic()
         now = self.node.now()
+        self.input_lag = now - msg.t
         payload = M.encode(msg)
         with self.lock:
             records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq)
@@ -138,6 +153,7 @@ class World:
             self.lock.notify()
 
     def _on_target(self, msg: M.TargetMsg, key: str) -> None:
+        self.last_input = time.monotonic()
         now = self.node.now()
         with self.lock:
             self._account(self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p), msg.t)
@@ -167,8 +183,10 @@ class World:
 
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:
-        for d in self.relay.due(now):
+        for d in self.relay.due(min(now, self.until)):  # copies due after the end stay in flight
+            before = time.perf_counter()
             self.out[(d.kind, d.dst)].put(d.payload)
+            self.put_wait += time.perf_counter() - before
             t_out = self.node.now()
             self.lag = t_out - d.time
             self.counts["delivered"] += 1
@@ -196,19 +214,25 @@ class World:
 
     def _loop(self) -> None:
         assert self.node.clock is not None
-        clock, until = self.node.clock, self.node.scenario.duration + GRACE
+        clock, until = self.node.clock, self.until
         next_status = 0.0
         with self.lock:
             while not self.node.stopping.is_set():
                 now = clock.now()
-                if now > until:
-                    self.node.stop("duration reached")
-                    break
+                draining = now > until
+                if draining:
+                    quiet = time.monotonic() - self.last_input
+                    if quiet >= QUIET or (now - until) / clock.scale > DRAIN:
+                        self.node.stop("duration reached")
+                        break
                 self._clear_due(now)
                 self._publish_due(now)
                 if time.monotonic() >= next_status:
                     self._publish_status(now)
                     next_status = time.monotonic() + STATUS_PERIOD
+                if draining:  # nothing more is due: only wait for the input to go quiet
+                    self.lock.wait(QUIET / 2)
+                    continue
                 times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
                 wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
                 self.lock.wait(min(max(wait, 0.0), STATUS_PERIOD))
@@ -218,7 +242,7 @@ class World:
 
     def _publish_status(self, now: float) -> None:
         status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight()),
-                  "lag": self.lag}
+                  "lag": self.lag, "input_lag": self.input_lag, "put_wait": self.put_wait}
         self.status_pub.put(json.dumps(status).encode())
 
 

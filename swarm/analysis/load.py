@@ -1,7 +1,8 @@
 """Did the host keep up during an emulated run? :func:`swarm.overload.assess` on its logs.
 
 Reads each agent's tick indices and start lateness, each delivered copy's
-publish time beyond its due time (the world's ``overhead``), the CPU every
+publish time beyond its due time (the world's ``overhead``) and each phi's
+arrival at the world beyond its sender's stamp, the CPU every
 process recorded in its start and stop events, and what the launcher wrote
 in the manifest about the machine (``load``: its cores and the CPU other work
 used meanwhile).
@@ -14,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from swarm.data import RunData
+from swarm.logfile import iter_jsonl
 from swarm.overload import Overload, assess
 
 
@@ -28,14 +30,24 @@ def run_overload(data: RunData) -> Overload | None:
         i: (np.array([r.get("k", 0) for r in a.records], dtype=np.int64), np.asarray(a.late, dtype=float))
         for i, a in data.agents.items()
     }
-    lag = np.array([m["overhead"] for m in data.messages
-                    if m.get("outcome") == "delivered" and isinstance(m.get("overhead"), (int, float))], dtype=float)
+    # Behind on output (a copy published past its due time) or on input (a phi reaching the world
+    # long after its sender's stamp: queued in Zenoh while the world was busy).
+    out_lag = [m["overhead"] for m in data.messages
+               if m.get("outcome") == "delivered" and isinstance(m.get("overhead"), (int, float))]
+    in_lag = [r["t_recv"] - r["t_sent"] for r in _world_sent(data)
+              if isinstance(r.get("t_recv"), (int, float)) and isinstance(r.get("t_sent"), (int, float))]
+    lag = np.array(out_lag + in_lag, dtype=float)
     load: dict[str, Any] = data.manifest.get("load") or {}
     # The launcher's count covers every process, the router inside it too; the events', the children only.
     cpu = _number(load.get("cpu_seconds")) or _process_cpu(data.events)
     sim_seconds = _number(load.get("sim_seconds")) or float(sc["time"]["duration"])
     return assess(agents, lag, period=period, scale=scale, cpu_seconds=cpu or None, sim_seconds=sim_seconds,
                   cores=_number(load.get("available_cores")), aligned=sc["time"].get("phase", "aligned") == "aligned")
+
+
+def _world_sent(data: RunData) -> list[dict[str, Any]]:
+    path = data.path / "logs" / "world.jsonl"
+    return [r for r in iter_jsonl(path) if r.get("kind") == "sent"] if path.exists() else []
 
 
 def _number(x: Any) -> float | None:
