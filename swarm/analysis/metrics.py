@@ -250,17 +250,19 @@ def pair_table(
     """Minimum and crossings of ``level`` for each pair, and overall.
 
     Returns {"min": {...} | None, "level", "time_below", "events_below",
-    "intervals": [[t0, t1], ...] (of the pairwise minimum, at most 50),
+    "intervals": [[t0, t1], ...] (when at least one pair is below, at most 50),
     "pairs": {"i-j": {"min", "t_min", "time_below", "events_below"}}}.
     """
     t = np.asarray(t, dtype=float)
     values = np.asarray(values, dtype=float)
     per_pair: dict[str, Any] = {}
     events = 0
+    every: list[tuple[float, float]] = []
     for c, (i, j) in enumerate(pairs):
         col = values[:, c]
         low = minimum(t, col[:, None], [(i, j)])
         below, dips = time_below(t, col, level)
+        every += intervals_below(t, col, level)
         events += dips
         per_pair[f"{i}-{j}"] = {
             "min": low["value"] if low else None,
@@ -268,8 +270,9 @@ def pair_table(
             "time_below": below,
             "events_below": dips,
         }
-    # the pairwise minimum at each time; NaN only where no pair has data (fmin ignores NaN, silently)
-    spans = intervals_below(t, np.fmin.reduce(values, axis=1), level) if values.shape[1] else []
+    # at least one pair below: the union of the pairs' intervals (the pairwise minimum interpolated
+    # between samples would overstate it where the closest pair changes between two samples)
+    spans = _union(every)
     return {
         "min": minimum(t, values, pairs),
         "level": float(level),
@@ -278,6 +281,18 @@ def pair_table(
         "intervals": [[a, b] for a, b in spans[:50]],
         "pairs": per_pair,
     }
+
+
+def _union(spans: Iterable[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The union of intervals as maximal ones, in order; two that only touch stay apart (as the
+    dips of one signal that touches the level do, :func:`intervals_below`)."""
+    out: list[tuple[float, float]] = []
+    for a, b in sorted(spans):
+        if out and a < out[-1][1]:
+            out[-1] = (out[-1][0], max(out[-1][1], b))
+        else:
+            out.append((a, b))
+    return out
 
 
 # --------------------------------------------------------------------------
