@@ -498,7 +498,7 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                 continue
             in_range += 1
             for r in recs:
-                if abs(float(r.get("t_sent", math.nan)) - float(s["t_sent"])) > EPS or r.get("t_sent") is None:
+                if r.get("t_sent") is None or abs(float(r["t_sent"]) - float(s["t_sent"])) > EPS:
                     f.bad("record_mismatch", f"phi {i}:{k} -> {j}: {r['outcome']} copy says t_sent={r.get('t_sent')}, "
                           f"sent record {float(s['t_sent']):.6f}", r)
             outcomes = [r["outcome"] for r in recs]
@@ -507,7 +507,7 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
             first = recs[0]
             link[(i, j)][first["outcome"]] += 1
             if first["outcome"] == "dropped":
-                dropped[str(first["reason"])] += 1
+                dropped[str(first.get("reason"))] += 1
             elif first["outcome"] == "in_flight":
                 in_flight_n += 1
             for n_copy, r in enumerate(recs):
