@@ -11,10 +11,12 @@ from __future__ import annotations
 import logging
 import queue
 import sys
+import time
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
+import zenoh
 
 from agent.controller import AgentCore
 from swarm import faults as F
@@ -25,6 +27,7 @@ from swarm.node import Node, node_parser
 from swarm.transport import options_from_args
 
 log = logging.getLogger("agent")
+DRAIN = 25.0  # wall s at most after the last tick (a world behind drains for up to 20 s)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,11 +69,18 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        node.subscribe(node.keys.phi_in(i), "phi", lambda m, k: self.inbox.put(("phi", m, node.now())))
+        # The world's ``stop`` on this key follows its last copy (one link, in order): the end of the input.
+        node.subscribe(node.keys.phi_in(i), ("phi", "stop"),
+                       lambda m, k: self.inbox.put(("end", m, None) if m.kind == "stop" else ("phi", m, node.now())))
+        node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         node.subscribe(node.keys.target_in(i), "target", lambda m, k: self.inbox.put(("target", m, node.now())))
         self.pose_pub = node.publisher(node.keys.pose_out(i))
         self.phi_pub = node.publisher(node.keys.phi_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault)
+
+    def _on_world_token(self, sample: Any) -> None:
+        if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: nothing more will come
+            self.inbox.put(("end", None, None))
 
     # -- faults on this agent (slow, skew, disturb), from the launcher -------------
     def _on_fault(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -128,6 +138,31 @@ class AgentProcess:
         ahead = 0.05 * float(sc.raw["time"]["scale"])
         phase = float(sc.phase_offsets[cast(int, self.node.ident) - 1])
         self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead, phase=phase)
+        if self.node.stop_reason == "duration reached":
+            self._drain()
+
+    def _drain(self) -> None:
+        """After the last tick, take in what still reaches the agent (a world that fell behind
+        relays the last ticks late) until the world's end of input (its ``stop`` behind its last
+        copy, or its liveliness token gone), at most DRAIN wall seconds, and log it in one
+        ``drain`` record: what reached the agent is never lost unlogged."""
+        start = time.monotonic()
+        while time.monotonic() - start < DRAIN:
+            try:
+                kind, msg, extra = self.inbox.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            if kind == "end":
+                break
+            if kind == "phi":
+                self.core.on_phi(msg, extra)
+            elif kind == "target":
+                self.core.on_target(msg, extra)
+            else:
+                extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
+        received, self.core.received = self.core.received, []
+        if received:
+            self.node.write({"kind": "drain", "t": self.node.now(), "rx": received})
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None

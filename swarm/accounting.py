@@ -284,7 +284,7 @@ class RunRecords:
         agents = {}
         for i in range(1, n + 1):
             log = logs / f"agent-{i}.jsonl"
-            agents[i] = [r for r in iter_jsonl(log) if r.get("kind") in ("tick", "wait", "event")] if log.exists() else []
+            agents[i] = [r for r in iter_jsonl(log) if r.get("kind") in ("tick", "wait", "drain", "event")] if log.exists() else []
         world_log, target_log = logs / "world.jsonl", logs / "target.jsonl"
         world = list(iter_jsonl(world_log)) if world_log.exists() else []
         target = [r for r in iter_jsonl(target_log) if r.get("kind") in ("state", "event")] if target_log.exists() else []
@@ -408,6 +408,11 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
         ks: set[int] = set()
         for r in log:
             kind = r.get("kind")
+            if kind == "drain":  # after its last tick: what still reached the agent before it stopped
+                for entry in r.get("rx", []):
+                    rx[(i, int(entry[0]), int(entry[1]))].append((entry, r))
+                    received += 1
+                continue
             if kind not in ("tick", "wait"):
                 continue
             k = int(r["k"])

@@ -29,6 +29,7 @@ class RemoteChild:
 
     pid = None
     output = "its container's or host's output"
+    cpu = 0.0  # its CPU is its host's to measure (its start and stop events carry it)
 
     def __init__(self, name: str, role: str, ident: int | str) -> None:
         self.name, self.role, self.ident = name, role, ident
@@ -47,6 +48,9 @@ class RemoteChild:
 
     def poll(self) -> int | None:
         return 0 if self._gone.is_set() else None
+
+    def sample_cpu(self) -> None:
+        """Nothing to sample from here: the process runs elsewhere."""
 
     def wait(self, timeout: float) -> int | None:
         self._gone.wait(max(0.0, timeout))

@@ -78,7 +78,8 @@ class Node:
         self._writer = JsonlWriter(self.run.logs / f"{name}.jsonl")
         self._write_lock = threading.Lock()
         self.started = threading.Event()
-        self.stopping = threading.Event()
+        self.stopping = threading.Event()  # the run is over for this process (its loop ends)
+        self.closing = threading.Event()  # its session is being closed: inputs are dropped
         self.stop_reason = ""
         self.clock: SimClock | None = None
         self.malformed: Counter[str] = Counter()
@@ -127,8 +128,8 @@ class Node:
         one_kind = kinds[0] if len(kinds) == 1 else None
 
         def on_sample(sample: zenoh.Sample) -> None:
-            if self.stopping.is_set():
-                return  # shutting down: inputs are no longer handled
+            if self.closing.is_set():
+                return  # shutting down: inputs are no longer handled (a stopped agent still drains its input)
             key_str = str(sample.key_expr)
             try:
                 expect = src_from_key(key_str) if src_from_key else None
@@ -175,6 +176,11 @@ class Node:
             query.reply(key, json.dumps(reply).encode())
 
         self._undeclare.append(self.session.declare_queryable(key, on_query))
+
+    def watch_liveliness(self, key: str, callback: Callable[[zenoh.Sample], None]) -> None:
+        """Call ``callback`` when the liveliness token ``key`` appears (PUT) or goes (DELETE)."""
+        assert self.session is not None
+        self._undeclare.append(self.session.liveliness().declare_subscriber(key, callback, history=True))
 
     def publisher(self, key: str, *, lossless: bool = True) -> zenoh.Publisher:
         """A publisher on ``key``. ``lossless``: the data path's congestion control blocks
@@ -223,6 +229,7 @@ class Node:
         """Inputs first, then outputs: a callback still running on a Zenoh thread
         (a loaded world can be behind) must never find its publisher undeclared."""
         self.stop(self.stop_reason or "finished")
+        self.closing.set()
         inputs = [e for e in self._undeclare if not isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
         outputs = [e for e in self._undeclare if isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
         for entity in [*reversed(inputs), *reversed(outputs)]:

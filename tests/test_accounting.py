@@ -471,3 +471,29 @@ def test_a_lossy_emulated_run_balances(lossy_run: Path) -> None:
     assert c.received == c.delivered - report.n_explained("delivered_after_receiver_stop")
     assert set(report.explained) <= {"delivered_after_receiver_stop"}
     assert report.delay.min == pytest.approx(0.02) and report.delay.max == pytest.approx(0.02)
+
+
+def test_a_copy_taken_in_while_draining_after_the_last_tick_is_received() -> None:
+    """A world behind at the end relays the last ticks late: agent 3 takes 1:0 in after its last
+    tick, in its ``drain`` record. That balances; without the record it is not received."""
+    rec = balanced()
+    rx = rec.agents[3][1]["rx"]
+    rec.agents[3][1]["rx"] = []
+    rec.agents[3].insert(3, {"kind": "drain", "t": 1.2, "rx": rx})
+    report = check(rec)
+    assert report.ok, format_report(report)
+    assert report.counts.received == 2 and report.counts.ticks == 8
+    del rec.agents[3][3]
+    assert {k: len(v) for k, v in check(rec).unexplained.items()} == {"delivery_not_received": 1}
+
+
+def test_from_dir_reads_the_drain_records(tmp_path) -> None:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (tmp_path / "manifest.json").write_text('{"n_agents": 1, "kind": "emulation"}')
+    (logs / "agent-1.jsonl").write_text('{"kind": "tick", "k": 0, "t": 0.0, "rx": []}\n'
+                                        '{"kind": "drain", "t": 0.3, "rx": [[2, 0, 0.0, 0.2]]}\n')
+    import types
+
+    rec = RunRecords.from_run(types.SimpleNamespace(path=tmp_path, manifest={"n_agents": 1}, scenario={}, ids=[1]))
+    assert [r["kind"] for r in rec.agents[1]] == ["tick", "drain"]

@@ -118,6 +118,14 @@ class Session:
         return len(hits)
 
 
+def is_end(payload: bytes) -> bool:
+    """The world's end-of-input marker (a stop from the world)."""
+    try:
+        return M.decode(payload).kind == "stop"
+    except M.MalformedMessage:
+        return False
+
+
 def matches(expr: str, key: str) -> bool:
     e, k = expr.split("/"), key.split("/")
     return len(e) == len(k) and all(a in ("*", b) for a, b in zip(e, k))
@@ -227,7 +235,12 @@ class Rig:
         return [json.loads(p) for k, p in self.session.published if k == self.keys.status_world]
 
     def deliveries(self) -> list[tuple[str, bytes]]:
-        return [(k, p) for k, p in self.session.published if k != self.keys.status_world]
+        """The copies published (not the status, nor the end-of-input markers)."""
+        return [(k, p) for k, p in self.session.published if k != self.keys.status_world and p not in self.ends()]
+
+    def ends(self) -> list[bytes]:
+        return [p for _, p in self.session.published if is_end(p)]
+
 
     def run(self) -> None:
         """The world's whole life: setup, then the scheduler loop until its duration is over."""
@@ -450,6 +463,10 @@ def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monk
     assert r.node.stop_reason == "duration reached"
     assert r.world.counts == {"sent": 2, "delivered": 4}
     assert r.world.meta == {}  # no bookkeeping left behind for copies that are out
+    # Last on every agent's key, behind its copies: the world's end of input (the agents drain until it).
+    last = {k: p for k, p in r.session.published if k.endswith("/phi")}
+    assert sorted(last) == [r.keys.phi_in(j) for j in (1, 2, 3)]
+    assert all(is_end(p) and M.decode(p).src == "world" for p in last.values())
 
 
 def test_the_loop_sleeps_until_the_next_copy_or_clear_and_never_longer_than_the_status_period(

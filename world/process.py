@@ -123,6 +123,8 @@ class World:
 
     # -- inputs (Zenoh callback threads) -----------------------------------
     def _on_pose(self, msg: M.PoseMsg, key: str) -> None:
+        if self.node.stopping.is_set():
+            return
         self.last_input = time.monotonic()
         with self.lock:
             self.relay.update_pose(msg.src, msg.p, msg.t)
@@ -153,6 +155,8 @@ class World:
             self.lock.notify()
 
     def _on_target(self, msg: M.TargetMsg, key: str) -> None:
+        if self.node.stopping.is_set():
+            return  # as for phi: what arrives after the world stopped is not relayed
         self.last_input = time.monotonic()
         now = self.node.now()
         with self.lock:
@@ -239,6 +243,10 @@ class World:
             for d in self.relay.in_flight():
                 self.node.write(self._copy_record(d, "in_flight"))
             self._publish_status(clock.now())
+            # Behind every agent's last copy on its key (one link, in order): the end of its input.
+            end = M.encode(M.StopMsg(src="world", seq=0, t=clock.now()))
+            for j in range(1, self.node.scenario.n + 1):
+                self.out[("phi", j)].put(end)
 
     def _publish_status(self, now: float) -> None:
         status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight()),
