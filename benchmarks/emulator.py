@@ -52,18 +52,19 @@ class Config:
     rate: float = 50.0
     phase: str = "aligned"
     comm_range: float = 0.5  # the paper's d; "dense" puts every pair in range
+    delta: float = 0.05  # barrier radius: many agents on one circle need a small one to be placed at all
 
     def sets(self) -> list[str]:
         return [f"agents.count={self.n}", f"time.control_rate={self.rate}", f"time.phase={self.phase}",
-                f"law.d={self.comm_range}"]
+                f"law.d={self.comm_range}", f"law.delta={self.delta}", f"law.delta0={2 * self.delta}"]
 
 
-# The sizes. n = 50 and up need law.delta 0.05 / delta0 0.1 to satisfy the delta condition at random placement.
+# The sizes.
 CONFIGS = [
     Config("n10", 10),
     Config("n30", 30),
     Config("n50-spread", 50, phase="spread"),
-    Config("n100-20Hz-spread", 100, rate=20.0, phase="spread"),
+    Config("n100-20Hz-spread", 100, rate=20.0, phase="spread", delta=0.03),
     Config("n30-dense", 30, comm_range=100.0),
 ]
 
@@ -73,7 +74,7 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
     cmd = [
         sys.executable, "-m", "swarm", "run", "paper-case2", "--quiet", "--out", str(out),
         "--set", "agents.positions=[]", "--set", f"time.duration={duration}", "--set", f"network.delay={delay}",
-        "--set", f"time.scale={scale}", "--set", "law.delta=0.05", "--set", "law.delta0=0.1",
+        "--set", f"time.scale={scale}",
     ]
     for s in cfg.sets():
         cmd += ["--set", s]
@@ -210,7 +211,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for cfg in configs:
             print(f"{cfg.name}: swarm ...", file=sys.stderr, flush=True)
-            swarm = run_once(cfg, args.duration, args.delay, Path(tmp))
+            try:
+                swarm = run_once(cfg, args.duration, args.delay, Path(tmp))
+            except RuntimeError as exc:  # say so and go on with the other sizes
+                print(f"{cfg.name}: {exc}", file=sys.stderr, flush=True)
+                continue
             base = None
             if not args.no_floor:
                 print(f"{cfg.name}: floor (fan-out {swarm['fanout']:.1f}) ...", file=sys.stderr, flush=True)
