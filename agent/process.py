@@ -154,15 +154,24 @@ class AgentProcess:
                 continue
             if kind == "end":
                 break
-            if kind == "phi":
-                self.core.on_phi(msg, extra)
-            elif kind == "target":
-                self.core.on_target(msg, extra)
-            else:
-                extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
+            self._take(kind, msg, extra, None)
         received, self.core.received = self.core.received, []
         if received:
             self.node.write({"kind": "drain", "t": self.node.now(), "rx": received})
+
+    def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
+        """One item of the inbox: a message for the core, or a fault request (refused once the run is over)."""
+        if kind == "phi":
+            self.core.on_phi(msg, extra)
+        elif kind == "target":
+            self.core.on_target(msg, extra)
+        elif now is None:
+            extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
+        else:
+            try:
+                extra(self._apply_fault(msg, now))
+            except F.FaultError as exc:
+                extra({"ok": False, "error": str(exc)})
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None
@@ -175,15 +184,7 @@ class AgentProcess:
                 kind, msg, extra = self.inbox.get_nowait()
             except queue.Empty:
                 break
-            if kind == "phi":
-                self.core.on_phi(msg, extra)
-            elif kind == "target":
-                self.core.on_target(msg, extra)
-            else:
-                try:
-                    extra(self._apply_fault(msg, now))
-                except F.FaultError as exc:
-                    extra({"ok": False, "error": str(exc)})
+            self._take(kind, msg, extra, now)
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
         # Messages carry the time they are really sent (the first tick's is before the epoch).
