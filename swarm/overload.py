@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 LATE = 0.10  # a tick is late when it starts more than this fraction of its period after its time
-LATE_FRACTION = 0.05  # overloaded when more than this fraction of ticks is late ...
+LATE_FRACTION = 0.05  # overloaded when more than this fraction of ticks is late or skipped ...
 WORLD_LAG_PERIODS = 1.0  # ... or the world publishes copies this many periods after their due time (p99)
 UTILISATION = 0.7  # the share of the cores a run may use and still keep time (the rest: the OS, the router's bursts)
 WINDOW = 2.0  # simulated seconds the live monitor looks back
@@ -53,19 +53,20 @@ class Overload:
 
     @property
     def late_fraction(self) -> float:
-        return self.late / self.ticks if self.ticks else 0.0
+        """Ticks late or skipped, of all the ticks due."""
+        due = self.ticks + self.skipped
+        return (self.late + self.skipped) / due if due else 0.0
 
     @property
     def overloaded(self) -> bool:
         lagging = self.world_lag_p99 is not None and self.world_lag_p99 > WORLD_LAG_PERIODS * self.period
-        return self.late_fraction > LATE_FRACTION or self.skipped > 0 or lagging
+        return self.late_fraction > LATE_FRACTION or lagging
 
     def reasons(self) -> list[str]:
         out = []
         if self.late_fraction > LATE_FRACTION:
-            out.append(f"{self.late_fraction:.0%} of ticks late (> {LATE:.0%} of the period)")
-        if self.skipped:
-            out.append(f"{self.skipped} ticks skipped")
+            skipped = f", {self.skipped} of them skipped" if self.skipped else ""
+            out.append(f"{self.late_fraction:.0%} of ticks late (> {LATE:.0%} of the period){skipped}")
         if self.world_lag_p99 is not None and self.world_lag_p99 > WORLD_LAG_PERIODS * self.period:
             out.append(f"the world {1e3 * self.world_lag_p99 / self.scale:.0f} ms (wall, p99) behind")
         return out
@@ -73,7 +74,7 @@ class Overload:
     def text(self) -> str:
         """One line for the status line, the summary and the report."""
         if not self.overloaded:
-            return f"host kept up: {self.late_fraction:.1%} of {self.ticks} ticks late, none skipped"
+            return f"host kept up: {self.late_fraction:.1%} of {self.ticks + self.skipped} ticks late or skipped"
         advice = ""
         if self.suggested_scale is not None and self.suggested_scale < self.scale:
             advice = f"; try --set time.scale={self.suggested_scale:.3g}"

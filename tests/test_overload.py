@@ -32,9 +32,12 @@ def test_late_ticks_beyond_the_threshold_make_a_run_overloaded() -> None:
     assert O.assess({1: ticks(10, late=O.LATE * PERIOD)}, np.array([]), period=PERIOD, scale=1.0).late == 0
 
 
-def test_a_skipped_tick_or_a_lagging_world_is_overload() -> None:
+def test_skipped_ticks_count_as_late_and_a_lagging_world_is_overload() -> None:
     skipped = O.assess({1: ticks(50, skip=(10, 11, 30))}, np.array([]), period=PERIOD, scale=1.0)
-    assert skipped.skipped == 3 and skipped.overloaded and "3 ticks skipped" in skipped.text()
+    assert skipped.skipped == 3 and skipped.overloaded and "6% of ticks late (> 10% of the period), 3 of them skipped" \
+        in skipped.text()
+    one = O.assess({1: ticks(100, skip=(10,))}, np.array([]), period=PERIOD, scale=1.0)  # 1 of 101: a hiccup
+    assert one.skipped == 1 and not one.overloaded and "1.0% of 101 ticks late or skipped" in one.text()
     lag = np.r_[np.zeros(98), 2 * PERIOD, 2 * PERIOD]
     behind = O.assess({1: ticks(50)}, lag, period=PERIOD, scale=0.5)
     assert behind.world_lag_p99 is not None and behind.world_lag_p99 > PERIOD and behind.overloaded
