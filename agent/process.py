@@ -63,6 +63,7 @@ class AgentProcess:
         # Zenoh callbacks run on Zenoh's threads: hand messages to the tick through a queue.
         # (kind, message, arrival time) or ("fault", request, reply callback).
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
+        self.world_gone = False  # its liveliness token went: no more input will come
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -80,6 +81,7 @@ class AgentProcess:
 
     def _on_world_token(self, sample: Any) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: nothing more will come
+            self.world_gone = True
             self.inbox.put(("end", None, None))
 
     # -- faults on this agent (slow, skew, disturb), from the launcher -------------
@@ -144,10 +146,12 @@ class AgentProcess:
     def _drain(self) -> None:
         """After the last tick, take in what still reaches the agent (a world that fell behind
         relays the last ticks late) until the world's end of input (its ``stop`` behind its last
-        copy, or its liveliness token gone), at most DRAIN wall seconds, and log it in one
-        ``drain`` record: what reached the agent is never lost unlogged."""
+        copy, or its liveliness token gone), at most DRAIN wall seconds or until the launcher
+        says stop, and log it in one ``drain`` record: what reached the agent is never lost unlogged."""
         start = time.monotonic()
-        while time.monotonic() - start < DRAIN:
+        while time.monotonic() - start < DRAIN and not self.node.told_to_stop.is_set():
+            if self.world_gone and self.inbox.empty():
+                break
             try:
                 kind, msg, extra = self.inbox.get(timeout=0.05)
             except queue.Empty:
@@ -160,11 +164,14 @@ class AgentProcess:
             self.node.write({"kind": "drain", "t": self.node.now(), "rx": received})
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
-        """One item of the inbox: a message for the core, or a fault request (refused once the run is over)."""
+        """One item of the inbox: a message for the core, or a fault request (refused once the run is over).
+        The world's end of input ("end") matters only to the drain: during the run it is ignored."""
         if kind == "phi":
             self.core.on_phi(msg, extra)
         elif kind == "target":
             self.core.on_target(msg, extra)
+        elif kind == "end":
+            return
         elif now is None:
             extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
         else:

@@ -80,6 +80,7 @@ class Node:
         self.started = threading.Event()
         self.stopping = threading.Event()  # the run is over for this process (its loop ends)
         self.closing = threading.Event()  # its session is being closed: inputs are dropped
+        self.told_to_stop = threading.Event()  # the launcher said stop, or is gone, or a signal came
         self.stop_reason = ""
         self.clock: SimClock | None = None
         self.malformed: Counter[str] = Counter()
@@ -257,6 +258,7 @@ class Node:
 
     def _on_control(self, msg: M.StartMsg | M.StopMsg, key: str) -> None:
         if isinstance(msg, M.StopMsg):
+            self.told_to_stop.set()
             self.stop("launcher said stop")
         elif not self.started.is_set():
             self.clock = SimClock(msg.epoch, msg.scale, sleep=self.stopping.wait)  # type: ignore[arg-type]
@@ -264,9 +266,11 @@ class Node:
 
     def _on_launcher(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
+            self.told_to_stop.set()
             self.stop("the launcher is gone")
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.told_to_stop.set()
         self.stop(f"signal {signal.Signals(signum).name}")
 
     def run_periodic(

@@ -206,3 +206,19 @@ def test_children_exit_by_themselves_when_the_launcher_is_killed(
     for name in NAMES:
         stops = events(out / "logs" / f"{name}.jsonl", "stop")
         assert [s["reason"] for s in stops] == ["the launcher is gone"], name
+
+
+def test_agents_live_on_when_the_world_dies(processes: ProcessSpawner, tmp_path: Path) -> None:
+    """The world's liveliness token going is the end of an agent's input, not a crash: the agents
+    tick on to their duration (they hear nobody) and stop normally; the run reports the world."""
+    out = tmp_path / "run"
+    launcher = start(processes, out, "--set", "time.duration=3")
+    wait_until_ticking(out, launcher)
+    before = {i: len(ticks(out / "logs" / f"agent-{i}.jsonl")) for i in (1, 2, 3)}
+    os.kill(processes_of(out)["world"]["pid"], signal.SIGKILL)
+    assert launcher.wait(60) == 1  # a child died during the run
+    for i in (1, 2, 3):
+        log = out / "logs" / f"agent-{i}.jsonl"
+        assert len(ticks(log)) > before[i] + 10, f"agent-{i} stopped ticking"
+        assert [s["reason"] for s in events(log, "stop")] == ["duration reached"], f"agent-{i}"
+    assert "world killed by SIGKILL during the run" in launcher.stderr()
