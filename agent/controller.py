@@ -19,7 +19,7 @@ It never reads another agent's position.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,13 +27,13 @@ import numpy as np
 
 from swarm import law as L
 from swarm.messages import PhiMsg, TargetMsg
-from swarm.records import tick_record
+from swarm.records import agent_tick_record
 from swarm.scenario import Scenario
 
 
-@dataclass
+@dataclass(slots=True)
 class Heard:
-    phi: np.ndarray
+    phi: tuple[float, float, float]  # as the message carries it: 3 finite Python floats
     seq: int
     t_sent: float
     t_recv: float
@@ -50,11 +50,14 @@ class AgentCore:
         self.p = np.array(scenario.positions[ident - 1] if position is None else position, dtype=float)
         self.heard: dict[int, Heard] = {}
         self.target: TargetMsg | None = None
-        self.u_held = np.zeros(3)  # input held since the last tick (zero-order hold)
+        self.u_held: Sequence[float] = (0.0, 0.0, 0.0)  # input held since the last tick (zero-order hold)
         self.t_last: float | None = None
         self.received: list[list[float]] = []  # [src, seq, t_sent, t_recv] since the last tick
         self.extra_disturbances: list[Callable[[float], Any]] = []  # from disturb faults
         self.stale_dropped = 0
+        # u_d of the last tick, (t, the extra disturbances then, u_d(t)): the next tick's motion
+        # starts from that time (u_d is a function of t alone, so this is a cache, not a state).
+        self._ud_last: tuple[float, tuple[Callable[[float], Any], ...], np.ndarray] | None = None
 
     def on_phi(self, msg: PhiMsg, t_recv: float) -> None:
         """A neighbour's phi^alpha arrived (relayed by the world)."""
@@ -65,7 +68,7 @@ class AgentCore:
         if old is not None and msg.seq <= old.seq:
             self.stale_dropped += 1  # reordered by the network: keep the newer bearing
             return
-        self.heard[msg.src] = Heard(np.asarray(msg.phi, dtype=float), msg.seq, msg.t, t_recv)
+        self.heard[msg.src] = Heard(msg.phi, msg.seq, msg.t, t_recv)
 
     def on_target(self, msg: TargetMsg, t_recv: float) -> None:
         if self.target is None or msg.seq > self.target.seq or msg.t > self.target.t:
@@ -78,8 +81,19 @@ class AgentCore:
             ud = ud + np.asarray(extra(t), dtype=float)
         return ud
 
+    def _disturbance(self, t: float) -> np.ndarray:
+        """:meth:`disturbance`, remembered for the next call (the same t, unless a fault changed)."""
+        extras = tuple(self.extra_disturbances)
+        last = self._ud_last
+        if last is not None and last[0] == t and last[1] == extras:
+            return last[2]
+        ud = self.disturbance(t)
+        self._ud_last = (t, extras, ud)
+        return ud
+
     def neighbours(self, now: float) -> list[int]:
-        return sorted(j for j, h in self.heard.items() if now - h.t_recv <= self.freshness)
+        fresh = self.freshness
+        return sorted([j for j, h in self.heard.items() if now - h.t_recv <= fresh])
 
     def tick(self, now: float, k: int, late: float = 0.0) -> tuple[dict, np.ndarray | None]:
         """Advance the body to ``now``, run the law, and return (record, phi to send).
@@ -88,24 +102,35 @@ class AgentCore:
         that really passed, so a late or paused agent keeps drifting as a real
         robot would.  Before the first target state arrives the agent holds
         still and sends nothing.
+
+        The law is :func:`swarm.law.agent_law`: bit for bit the 1-agent
+        :func:`swarm.law.control_batch`, on Python floats where numpy's
+        small-array overhead would dominate (tests/test_agent_fast_path.py).
         """
-        if self.t_last is not None and now > self.t_last:
-            self.p = self.p + (self.u_held + self.disturbance(self.t_last)) * (now - self.t_last)
+        t_last = self.t_last
+        if t_last is not None and now > t_last:
+            # p + (u_held + u_d) dt, element by element (the same floats as the numpy expression)
+            dt = now - t_last
+            p0, p1, p2 = self.p.tolist()
+            u0, u1, u2 = self.u_held
+            d0, d1, d2 = self._disturbance(t_last).tolist()
+            self.p = np.array([p0 + (u0 + d0) * dt, p1 + (u1 + d1) * dt, p2 + (u2 + d2) * dt])
         self.t_last = now
         received, self.received = self.received, []
-        if self.target is None:
-            self.u_held = np.zeros(3)
+        target = self.target
+        if target is None:
+            self.u_held = (0.0, 0.0, 0.0)
             return {"kind": "wait", "t": now, "k": k, "p": self.p.tolist(), "rx": received, "late": late}, None
 
-        tp = np.asarray(self.target.p) + np.asarray(self.target.v) * (now - self.target.t)
-        tv = np.asarray(self.target.v)
+        # The target extrapolated to now, p_t + v_t (now - t_msg) (TargetMsg holds Python floats).
+        age = now - target.t
+        (x, y, z), tv = target.p, target.v
+        tp = [x + tv[0] * age, y + tv[1] * age, z + tv[2] * age]
         ids = self.neighbours(now)
-        nb = np.array([self.heard[j].phi for j in ids]).reshape(1, len(ids), 3)
-        out = L.control_batch(self.p[None, :], tp, tv, nb, np.ones((1, len(ids)), dtype=bool), self.params)
-        self.u_held = out.u[0].copy()
-        record = tick_record(
-            now, k, self.p, out, 0, ids, disturbance=self.disturbance(now), target_p=tp, late=late
-        )
+        heard = self.heard
+        law = L.agent_law(self.p, tp, tv, [heard[j].phi for j in ids], self.params)
+        self.u_held = tuple(law.u)  # (record["u"] is that list)
+        record = agent_tick_record(now, k, self.p, law, ids, disturbance=self._disturbance(now), target_p=tp, late=late)
         record["rx"] = received
-        record["target_age"] = now - self.target.t
-        return record, out.phi[0]
+        record["target_age"] = age
+        return record, law.phi_array

@@ -1,9 +1,10 @@
 """The agent process: Zenoh in and out around :class:`agent.controller.AgentCore`.
 
-Receives on ``deliver/<i>/phi`` (neighbours' phi^alpha, relayed by the world)
-and ``deliver/<i>/target``; every control tick it publishes its pose on
-``agent/<i>/pose`` (for the world's range check and the logs) and then its
-phi^alpha on ``agent/<i>/phi``, and writes one ``tick`` record.
+Receives on ``deliver/<i>/phi`` (neighbours' phi^alpha, relayed by the world
+in batches: every copy due at one instant in one payload) and
+``deliver/<i>/target``; every control tick it publishes one message on
+``agent/<i>/tick``, its pose (for the world's range check) with its phi^alpha
+(which alone the world forwards), and writes one ``tick`` record.
 """
 
 from __future__ import annotations
@@ -70,14 +71,25 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        # The world's ``stop`` on this key follows its last copy (one link, in order): the end of the input.
-        node.subscribe(node.keys.phi_in(i), ("phi", "stop"),
-                       lambda m, k: self.inbox.put(("end", m, None) if m.kind == "stop" else ("phi", m, node.now())))
+        node.subscribe_batches(node.keys.phi_in(i), ("phi", "stop"), self._on_phis)
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
-        node.subscribe(node.keys.target_in(i), "target", lambda m, k: self.inbox.put(("target", m, node.now())))
-        self.pose_pub = node.publisher(node.keys.pose_out(i))
-        self.phi_pub = node.publisher(node.keys.phi_out(i))
+        node.subscribe_batches(node.keys.target_in(i), "target", self._on_targets)
+        self.tick_pub = node.publisher(node.keys.tick_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault)
+
+    def _on_phis(self, msgs: list[M.PhiMsg | M.StopMsg], key: str) -> None:
+        """One batch from the world: one inbox entry. The world's ``stop`` on this key follows
+        its last copy (one link, in order): the end of the input."""
+        phis = [m for m in msgs if m.kind == "phi"]
+        if phis:
+            self.inbox.put(("phi", phis, self.node.now()))
+        if len(phis) < len(msgs):
+            self.inbox.put(("end", None, None))
+
+    def _on_targets(self, msgs: list[M.TargetMsg], key: str) -> None:
+        now = self.node.now()
+        for msg in msgs:
+            self.inbox.put(("target", msg, now))
 
     def _on_world_token(self, sample: Any) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: nothing more will come
@@ -167,7 +179,8 @@ class AgentProcess:
         """One item of the inbox: a message for the core, or a fault request (refused once the run is over).
         The world's end of input ("end") matters only to the drain: during the run it is ignored."""
         if kind == "phi":
-            self.core.on_phi(msg, extra)
+            for phi in msg:
+                self.core.on_phi(phi, extra)
         elif kind == "target":
             self.core.on_target(msg, extra)
         elif kind == "end":
@@ -197,7 +210,9 @@ class AgentProcess:
         # Messages carry the time they are really sent (the first tick's is before the epoch).
         assert self.node.clock is not None
         t_send = self.node.clock.now()
-        self.pose_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=t_send, p=tuple(self.core.p))))  # type: ignore[arg-type]
-        if phi is not None:
-            self.phi_pub.put(M.encode(M.PhiMsg(src=i, seq=k, t=t_send, phi=tuple(np.asarray(phi)))))  # type: ignore[arg-type]
+        p = self.core.p.tolist()
+        if phi is None:  # no target state yet: the world still needs the pose
+            self.tick_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=t_send, p=p)))  # type: ignore[arg-type]
+        else:
+            self.tick_pub.put(M.encode(M.TickMsg(src=i, seq=k, t=t_send, p=p, phi=np.asarray(phi).tolist())))  # type: ignore[arg-type]
         self.node.write(record)

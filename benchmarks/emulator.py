@@ -40,6 +40,7 @@ import numpy as np
 import psutil
 
 from benchmarks import floor_swarm
+from swarm import worldlog
 from swarm.accounting import check_run
 from swarm.data import load_run
 from swarm.logfile import iter_jsonl
@@ -135,7 +136,7 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
     agents_cpu = sum(_cpu(data.events, f"agent-{i}") for i in data.agents)
     overhead = [t_recv - t_sent - delay for a in data.agents.values() for rec in a.records
                 for _, _, t_sent, t_recv in rec.get("rx", [])]
-    sent = sum(1 for m in iter_jsonl(out / "logs" / "world.jsonl") if m.get("kind") == "sent" and m.get("type") == "phi")
+    sent = len(worldlog.sent_records(iter_jsonl(out / "logs" / "world.jsonl"), "phi"))
     copies = [m for m in data.messages if m.get("type") == "phi"]
     delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
     report = check_run(data)

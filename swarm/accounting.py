@@ -1,8 +1,9 @@
 """Message accounting: check that an emulated run's records balance.
 
 A Jepsen-style checker. It trusts no single process: it reads what every
-process wrote (the agents' ticks, the world's ``sent`` and ``msg`` records,
-the target's states) and checks that the accounts agree, copy by copy:
+process wrote (the agents' ticks, the world's log, read copy by copy through
+:func:`swarm.worldlog.per_copy`, the target's states) and checks that the
+accounts agree, copy by copy:
 
 1. Every phi^alpha an agent sent (each ``tick`` record; a ``wait`` record
    sends nothing) was heard by the world: it has one ``sent`` record with the
@@ -11,7 +12,9 @@ the target's states) and checks that the accounts agree, copy by copy:
    (in the record's ``range`` list) or has exactly one outcome record:
    ``delivered``, ``dropped`` with a reason, or ``in_flight``.  With
    duplication on (``network.duplicate > 0``) a second delivered copy is
-   allowed and flagged as a duplicate.
+   allowed and flagged as a duplicate.  A world record that does not follow
+   the format (``malformed``) is reported once, as a bad outcome; it stands
+   for its copy's outcome, so that copy is not reported again.
 3. Every copy the world delivered shows up once in the receiver's ``rx``
    lists, and
 4. nothing shows up in an ``rx`` list that the world never delivered (a
@@ -35,6 +38,10 @@ also insist on causality: no copy is delivered before its sampled delay has
 passed, nor received before it was sent.  An agent with a ``skew`` fault
 stamps its messages with a shifted clock: its times are trusted only to
 within the largest offset it was given.
+
+The delivery ratio and the latency it reports are those of ``swarm
+analyze``: one definition, :func:`swarm.worldlog.delivery`, over the same
+phi copies.
 """
 
 from __future__ import annotations
@@ -49,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import worldlog
 from swarm.data import RunData, load_run
 from swarm.logfile import iter_jsonl
 
@@ -86,7 +94,8 @@ UNEXPLAINED: dict[str, str] = {
     "range_and_outcome": "a peer is listed out of range and also has an outcome record",
     "conflicting_outcomes": "a copy has several outcomes that cannot all be true",
     "unexpected_duplicate": "a copy was delivered twice although network.duplicate = 0",
-    "bad_outcome": "an outcome record with an unknown outcome, or a drop without a reason",
+    "bad_outcome": "an outcome record with an unknown outcome, or a drop without a reason, or a world record that "
+    "does not follow the format (malformed)",
     "outcome_without_sent": "an outcome record for a phi message the world never logged as sent",
     "early_delivery": "a copy was delivered before its sampled delay had passed",
     "delivery_not_received": "the world delivered a copy that the receiver never listed in its rx",
@@ -116,7 +125,7 @@ EXPLAINED: dict[str, str] = {
 }
 """Kinds of classified item: what the end of a run (or the link model) explains."""
 
-_OUTCOMES = ("delivered", "dropped", "in_flight")
+_OUTCOMES = worldlog.OUTCOMES
 
 
 @dataclass(frozen=True)
@@ -161,8 +170,9 @@ class Stats:
 class LinkStats:
     """Copies on the directed link src -> dst that were in range.
 
-    ``ratio`` is delivered / in_range, where in_range counts each in-range
-    copy once (delivered, dropped or still in flight; duplicates excluded).
+    ``in_range`` counts each in-range copy once (delivered, dropped or still
+    in flight; duplicates excluded); ``ratio`` is the delivery ratio,
+    delivered / (delivered + dropped) (:func:`swarm.worldlog.delivery_ratio`).
     """
 
     src: int
@@ -171,17 +181,23 @@ class LinkStats:
     delivered: int
     dropped: int
     in_flight: int
-    latency: Stats  # world side: t_delivered - t_sent
+    latency: Stats  # world side: t_delivered - t_sent, as swarm.worldlog.latency
     rx_latency: Stats  # receiver side: t_recv - t_sent, from the rx lists
 
     @property
     def ratio(self) -> float:
-        return self.delivered / self.in_range if self.in_range else math.nan
+        ratio = worldlog.delivery_ratio(self.delivered, self.dropped)
+        return math.nan if ratio is None else ratio
 
 
 @dataclass(frozen=True)
 class Counts:
-    """What the run sent, relayed and received (phi messages unless named target)."""
+    """What the run sent, relayed and received (phi messages unless named target).
+
+    Each in-range copy counts once, by its best outcome: delivered if any of
+    its records says so, else in flight, else dropped (as
+    :func:`swarm.worldlog.delivery` counts).
+    """
 
     ticks: int  # phi messages the agents sent (tick records)
     waits: int  # ticks without phi (before the first target state)
@@ -189,10 +205,10 @@ class Counts:
     sent: int  # sent records in the world's log
     in_range: int  # copies to peers in range (each once)
     out_of_range: int
-    delivered: int  # first copies delivered
-    duplicates: int  # extra copies delivered
-    dropped: dict[str, int]  # by reason
-    in_flight: int
+    delivered: int  # copies delivered
+    duplicates: int  # deliveries beyond a copy's first
+    dropped: dict[str, int]  # copies dropped (and neither delivered nor in flight), by reason
+    in_flight: int  # copies still queued at the end (and not delivered)
     received: int  # entries in the agents' rx lists
     target_states: int
     target_delivered: int
@@ -203,11 +219,6 @@ class Counts:
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
 
-    @property
-    def loss_ratio(self) -> float:
-        """Dropped in-range copies / in-range copies (every reason)."""
-        return self.dropped_total / self.in_range if self.in_range else math.nan
-
 
 @dataclass(frozen=True)
 class AccountingReport:
@@ -217,7 +228,8 @@ class AccountingReport:
     unexplained: dict[str, list[Finding]]
     explained: dict[str, list[Finding]]
     links: dict[tuple[int, int], LinkStats]
-    latency: Stats  # world side, every delivered phi copy: t_delivered - t_sent
+    delivery: worldlog.Delivery  # every phi copy of the world's log, as swarm analyze counts them
+    latency: Stats  # world side, every phi delivery from the epoch on: t_delivered - t_sent (delivery.latency)
     rx_latency: Stats  # receiver side: t_recv - t_sent
     delay: Stats  # the link delay the world sampled for each delivered copy
     overhead: Stats  # how late the world published a copy beyond its due time
@@ -254,7 +266,9 @@ class RunRecords:
         Each agent's log in order: its ``tick`` and ``wait`` records (with
         their ``rx`` lists) and its ``event`` records.
     world : list of dict
-        The world's log in order: ``sent``, ``msg`` and ``event`` records.
+        The world's log in order, as written (see :mod:`swarm.worldlog`:
+        ``sent``, ``out`` and ``in_flight`` records, or ``sent`` and ``msg``
+        records for runs recorded per copy, and ``event`` records).
     target : list of dict
         The target's log: its ``state`` records and its ``event`` records.
     """
@@ -275,9 +289,10 @@ class RunRecords:
         """Gather the records of a loaded run.
 
         :func:`swarm.data.load_run` keeps only the agents' ``tick`` records and
-        the world's ``msg`` records; the accounting also needs ``wait``
-        records (whose ``rx`` lists hold messages too), the world's ``sent``
-        records and the stop events, so it reads those logs again.
+        the world's copies; the accounting also needs ``wait`` records (whose
+        ``rx`` lists hold messages too), the world's ``sent`` records and the
+        stop events, so it reads those logs again (the world's as written:
+        :func:`check` reads it per copy).
         """
         logs = Path(data.path) / "logs"
         n = int(data.manifest.get("n_agents") or (max(data.ids) if data.ids else 0))
@@ -361,6 +376,23 @@ def _window_at(windows: Sequence[tuple[float, float]], t: float, before: float, 
     return None
 
 
+def _ints(r: Mapping[str, Any], *names: str) -> tuple[int, ...] | None:
+    """The record's fields as ints, or None if one is missing or no number."""
+    try:
+        return tuple(int(r[k]) for k in names)
+    except (KeyError, TypeError, ValueError, OverflowError):
+        return None
+
+
+def _best(outcomes: Sequence[str]) -> str:
+    """A copy's outcome from its records': delivered if any says so, else in flight, else dropped."""
+    return "delivered" if "delivered" in outcomes else "in_flight" if "in_flight" in outcomes else "dropped"
+
+
+def _ratio(x: float | None) -> str:
+    return "none" if x is None else f"{x:.4f}"
+
+
 def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     """Balance the records of one run; see the module docstring for the rules.
 
@@ -379,11 +411,12 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     """
     f = _Findings()
     ids = set(range(1, rec.n + 1))
-    world_stop = _stop_time(rec.world)
-    world_end = world_stop if world_stop is not None else _last_time(rec.world)
+    world = worldlog.per_copy(rec.world)
+    world_stop = _stop_time(world)
+    world_end = world_stop if world_stop is not None else _last_time(world)
     # Faults that change what balances: duplication allows second copies, a skewed
     # clock widens every comparison of that agent's times with the others'.
-    dup_ok = rec.duplicate > 0 or any(float(x.get("p", 0.0)) > 0 for x in _faults_applied(rec.world, "duplicate"))
+    dup_ok = rec.duplicate > 0 or any(float(x.get("p", 0.0)) > 0 for x in _faults_applied(world, "duplicate"))
     skew = {i: max((abs(float(x.get("offset", 0.0))) for x in _faults_applied(log, "skew")), default=0.0)
             for i, log in rec.agents.items()}
 
@@ -435,7 +468,7 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
 
     # -- rule 1: every phi an agent sent reached the world -------------------
     sent: dict[tuple[int, int], dict[str, Any]] = {}
-    for r in rec.world:
+    for r in world:
         if r.get("kind") != "sent" or r.get("type", "phi") != "phi":
             continue
         key = (int(r["src"]), int(r["seq"]))
@@ -464,23 +497,39 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
             f.bad("world_sent_unknown", f"phi {i}:{k} in the world's log but in no tick record of agent {i}", r)
 
     # -- rule 2: one outcome per in-range peer --------------------------------
-    copies: dict[tuple[int, int, int], list[dict[str, Any]]] = defaultdict(list)  # (src, dst, seq)
-    target_copies: dict[tuple[int, int], list[dict[str, Any]]] = defaultdict(list)  # (dst, seq)
-    for r in rec.world:
+    copies: dict[tuple[int, ...], list[dict[str, Any]]] = defaultdict(list)  # (src, dst, seq)
+    target_copies: dict[tuple[int, ...], list[dict[str, Any]]] = defaultdict(list)  # (dst, seq)
+    phi_copies: list[dict[str, Any]] = []  # what swarm analyze counts: the shared delivery figures
+    link_copies: dict[tuple[int, ...], list[dict[str, Any]]] = defaultdict(list)
+    for r in world:
         if r.get("kind") != "msg":
             continue
-        if r.get("outcome") not in _OUTCOMES or (r["outcome"] == "dropped" and not r.get("reason")):
-            f.bad("bad_outcome", f"outcome {r.get('outcome')!r} reason {r.get('reason')!r}", r)
-        if r.get("type") == "target":
-            target_copies[(int(r["dst"]), int(r["seq"]))].append(r)
+        outcome = r.get("outcome")
+        reported = True
+        if outcome == "malformed":
+            f.bad("bad_outcome", f"malformed world record: {r.get('problem')}", r)
+        elif outcome not in _OUTCOMES or (outcome == "dropped" and not r.get("reason")):
+            f.bad("bad_outcome", f"outcome {outcome!r} reason {r.get('reason')!r}", r)
         else:
-            copies[(int(r["src"]), int(r["dst"]), int(r["seq"]))].append(r)
+            reported = False
+        target = r.get("type") == "target"
+        ident = _ints(r, "dst", "seq") if target else _ints(r, "src", "dst", "seq")
+        if ident is None:  # a record of no copy (or one the expansion already found malformed)
+            if not reported:
+                f.bad("bad_outcome", f"outcome {outcome!r} of no copy: src {r.get('src')!r} dst {r.get('dst')!r} "
+                      f"seq {r.get('seq')!r}", r)
+            continue
+        if target:
+            target_copies[ident].append(r)
+        else:
+            copies[ident].append(r)
+            if r.get("type") == "phi":
+                phi_copies.append(r)
+                link_copies[ident[:2]].append(r)
 
     in_range = out_of_range = delivered_n = duplicates = in_flight_n = 0
     dropped: Counter[str] = Counter()
     link: dict[tuple[int, int], Counter[str]] = defaultdict(Counter)
-    link_lat: dict[tuple[int, int], list[float]] = defaultdict(list)
-    latency: list[float] = []
     delays: list[float] = []
     overheads: list[float] = []
     deliveries: dict[tuple[int, int, int], list[dict[str, Any]]] = defaultdict(list)  # (dst, src, seq)
@@ -490,10 +539,11 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
             f.bad("bad_range", f"phi {i}:{k}: range list {sorted(out)} names {sorted(out - (ids - {i}))}", s)
         for j in sorted(ids - {i}):
             recs = copies.pop((i, j, k), [])
+            valid = [r for r in recs if r.get("outcome") in _OUTCOMES]  # the others are reported already
             if j in out:
                 out_of_range += 1
-                if recs:
-                    f.bad("range_and_outcome", f"phi {i}:{k} -> {j}: out of range and {recs[0]['outcome']}", recs[0])
+                if valid:
+                    f.bad("range_and_outcome", f"phi {i}:{k} -> {j}: out of range and {valid[0]['outcome']}", valid[0])
                 continue
             if not recs:
                 if world_end is not None and float(s["t_recv"]) >= world_end - slack:
@@ -502,22 +552,24 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                     f.bad("missing_outcome", f"phi {i}:{k} -> {j}: in range, no outcome", s)
                 continue
             in_range += 1
-            for r in recs:
+            if not valid:  # only records that are reported as malformed: they stand for the copy's outcome
+                link[(i, j)][str(recs[0].get("outcome"))] += 1
+                continue
+            for r in valid:
                 if r.get("t_sent") is None or abs(float(r["t_sent"]) - float(s["t_sent"])) > EPS:
                     f.bad("record_mismatch", f"phi {i}:{k} -> {j}: {r['outcome']} copy says t_sent={r.get('t_sent')}, "
                           f"sent record {float(s['t_sent']):.6f}", r)
-            outcomes = [r["outcome"] for r in recs]
-            if len(recs) > 1 and ("dropped" in outcomes or len(recs) > 2):
-                f.bad("conflicting_outcomes", f"phi {i}:{k} -> {j}: outcomes {outcomes}", recs[1])
-            first = recs[0]
-            link[(i, j)][first["outcome"]] += 1
-            if first["outcome"] == "dropped":
-                dropped[str(first.get("reason"))] += 1
-            elif first["outcome"] == "in_flight":
+            outcomes = [r["outcome"] for r in valid]
+            if len(valid) > 1 and ("dropped" in outcomes or len(valid) > 2):
+                f.bad("conflicting_outcomes", f"phi {i}:{k} -> {j}: outcomes {outcomes}", valid[1])
+            best = _best(outcomes)
+            link[(i, j)][best] += 1
+            if best == "dropped":
+                dropped[str(valid[0].get("reason"))] += 1
+            elif best == "in_flight":
                 in_flight_n += 1
-            for n_copy, r in enumerate(recs):
-                if r["outcome"] == "dropped":
-                    continue
+            n_delivered = 0
+            for n_copy, r in enumerate(r for r in valid if r["outcome"] != "dropped"):
                 if n_copy > 0:
                     if dup_ok:
                         f.fine("duplicate", f"phi {i}:{k} -> {j}: copy {n_copy + 1}", r)
@@ -525,10 +577,11 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                         f.bad("unexpected_duplicate", f"phi {i}:{k} -> {j}: copy {n_copy + 1}", r)
                 if r["outcome"] != "delivered":
                     continue
-                if n_copy == 0:
+                if n_delivered == 0:
                     delivered_n += 1
                 else:
                     duplicates += 1
+                n_delivered += 1
                 t_del = float(r["t_delivered"])
                 delay = float(r.get("delay", 0.0))
                 lat = t_del - float(s["t_sent"])  # the agent's own stamp (the msg record's may be the world's)
@@ -537,15 +590,15 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                           f"{float(s['t_recv']) + delay:.4f}", r)
                 if lat < -EPS - ce(i):
                     f.bad("acausal", f"phi {i}:{k} -> {j}: delivered {-lat * 1e3:.2f} ms before it was sent", r)
-                latency.append(lat)
-                link_lat[(i, j)].append(lat)
                 delays.append(delay)
                 if "overhead" in r:
                     overheads.append(float(r["overhead"]))
                 deliveries[(j, i, k)].append(r)
     for (i, j, k), recs in sorted(copies.items()):
-        for r in recs:
-            f.bad("outcome_without_sent", f"phi {i}:{k} -> {j}: {r['outcome']}, but never logged as sent", r)
+        valid = [r for r in recs if r.get("outcome") in _OUTCOMES]
+        if valid:
+            f.bad("outcome_without_sent", f"phi {i}:{k} -> {j}: {valid[0]['outcome']}, but never logged as sent",
+                  valid[0])
 
     # -- rules 3 and 4: deliveries against rx lists ---------------------------
     rx_lat: dict[tuple[int, int], list[float]] = defaultdict(list)
@@ -584,6 +637,7 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     for seq, st in sorted(states.items()):
         for j in sorted(ids):
             recs = target_copies.pop((j, seq), [])
+            valid = [r for r in recs if r.get("outcome") in _OUTCOMES]  # the others are reported already
             if not recs:
                 if world_end is not None and float(st["t"]) >= world_end - slack:
                     f.fine("target_after_world_stop", f"target {seq} -> {j} at t={st['t']:.3f}", st)
@@ -593,19 +647,26 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                 else:
                     f.bad("target_missing_outcome", f"target state {seq} -> agent {j}: no outcome", st)
                 continue
-            outcomes = [r["outcome"] for r in recs]
-            if len(recs) > 1 and ("dropped" in outcomes or len(recs) > 2 or not dup_ok):
-                f.bad("target_conflicting_outcomes", f"target {seq} -> {j}: outcomes {outcomes}", recs[1])
-            t_delivered += outcomes[0] == "delivered"
-            t_dropped += outcomes[0] == "dropped"
-            t_in_flight += outcomes[0] == "in_flight"
+            if not valid:
+                continue
+            outcomes = [r["outcome"] for r in valid]
+            if len(valid) > 1 and ("dropped" in outcomes or len(valid) > 2 or not dup_ok):
+                f.bad("target_conflicting_outcomes", f"target {seq} -> {j}: outcomes {outcomes}", valid[1])
+            best = _best(outcomes)
+            t_delivered += best == "delivered"
+            t_dropped += best == "dropped"
+            t_in_flight += best == "in_flight"
     for (j, seq), recs in sorted(target_copies.items()):
-        f.bad("target_outcome_without_state", f"target {seq} -> {j}: {recs[0]['outcome']}, no such state", recs[0])
+        valid = [r for r in recs if r.get("outcome") in _OUTCOMES]
+        if valid:
+            f.bad("target_outcome_without_state", f"target {seq} -> {j}: {valid[0]['outcome']}, no such state",
+                  valid[0])
 
+    shared = worldlog.delivery(phi_copies)
     links = {
         key: LinkStats(
             key[0], key[1], sum(c.values()), c["delivered"], c["dropped"], c["in_flight"],
-            Stats.of(link_lat.get(key, [])), Stats.of(rx_lat.get(key, [])),
+            Stats.of(worldlog.delivery(link_copies.get(key, [])).latency), Stats.of(rx_lat.get(key, [])),
         )
         for key, c in sorted(link.items())
     }
@@ -620,7 +681,8 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
         unexplained={k: v for k, v in f.unexplained.items() if v},
         explained={k: v for k, v in f.explained.items() if v},
         links=links,
-        latency=Stats.of(latency),
+        delivery=shared,
+        latency=Stats.of(shared.latency),
         rx_latency=Stats.of(all_rx_lat),
         delay=Stats.of(delays),
         overhead=Stats.of(overheads),
@@ -640,7 +702,7 @@ def format_report(report: AccountingReport, *, examples: int = 3) -> str:
         f"copies in range {c.in_range}, out of range {c.out_of_range}: delivered {c.delivered}"
         f" (+{c.duplicates} duplicates), dropped {c.dropped_total}"
         + (f" ({', '.join(f'{k} {v}' for k, v in c.dropped.items())})" if c.dropped else "")
-        + f", in flight {c.in_flight}; loss ratio {c.loss_ratio:.4f}; received {c.received}",
+        + f", in flight {c.in_flight}; delivery ratio {_ratio(report.delivery.ratio)}; received {c.received}",
         f"target states {c.target_states}: delivered {c.target_delivered}, dropped {c.target_dropped},"
         f" in flight {c.target_in_flight}",
         f"latency (world) {report.latency.text()}",
@@ -649,10 +711,10 @@ def format_report(report: AccountingReport, *, examples: int = 3) -> str:
         f"world overhead  {report.overhead.text()}",
     ]
     if report.links:
-        lines.append("links (src->dst: delivered/in range, ratio, latency p50/p99 ms):")
+        lines.append("links (src->dst: delivered/(delivered + dropped), delivery ratio, latency p50/p99 ms):")
         for (i, j), s in report.links.items():
             lines.append(
-                f"  {i}->{j}: {s.delivered}/{s.in_range} {s.ratio:.3f}  "
+                f"  {i}->{j}: {s.delivered}/{s.delivered + s.dropped} {s.ratio:.3f}  "
                 f"{s.latency.p50 * 1e3:.2f}/{s.latency.p99 * 1e3:.2f}"
             )
     sections = (("unexplained", report.unexplained, UNEXPLAINED), ("classified", report.explained, EXPLAINED))

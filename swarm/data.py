@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import worldlog
 from swarm.logfile import iter_jsonl
 from swarm.rundir import open_existing
 
@@ -58,7 +59,7 @@ class RunData:
     scenario: dict[str, Any]
     agents: dict[int, AgentTrack]
     target: TargetTrack
-    messages: list[dict[str, Any]]
+    messages: list[dict[str, Any]]  # the world's log per copy (swarm.worldlog.per_copy): its msg records
     events: list[dict[str, Any]]
 
     @property
@@ -94,8 +95,9 @@ def load_run(path: str | Path) -> RunData:
         p=np.array([r["p"] for r in target_records], dtype=float).reshape(-1, 3),
         v=np.array([r["v"] for r in target_records], dtype=float).reshape(-1, 3),
     )
-    messages = [r for r in _maybe(run.role_log("world")) if r.get("kind") == "msg"]
-    events.extend(r for role in ("launcher", "world") for r in _maybe(run.role_log(role)) if r.get("kind") == "event")
+    world = _maybe(run.role_log("world"))
+    messages = [r for r in worldlog.per_copy(world) if r.get("kind") == "msg"]
+    events.extend(r for log in (_maybe(run.role_log("launcher")), world) for r in log if r.get("kind") == "event")
     events.sort(key=lambda e: e["t"] if isinstance(e.get("t"), (int, float)) else -1.0)
     return RunData(run.path, run.manifest, scenario, agents, target, messages, events)
 

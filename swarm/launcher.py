@@ -182,7 +182,7 @@ class Launcher:
         self.control = session.declare_publisher(self.keys.control)
         self._subs = [
             session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
-            session.declare_subscriber(self.keys.pose_out_all, self.live.on_pose),
+            session.declare_subscriber(self.keys.tick_out_all, self.live.on_tick),
             session.declare_subscriber(self.keys.target_out, self.live.on_target),
             session.declare_subscriber(self.keys.status_world, self.live.on_world),
             # `swarm fault` asks here; answered from the run loop, which owns the processes.
@@ -445,9 +445,11 @@ class LiveStatus:
         self.ticks = TickMonitor(scenario.control_dt, phases, float(scenario.raw["time"]["scale"]))
         self._ticks_lock = threading.Lock()  # poses arrive on Zenoh's threads; the status line reads on ours
 
-    def on_pose(self, sample: zenoh.Sample) -> None:
+    def on_tick(self, sample: zenoh.Sample) -> None:
         try:
-            msg = M.decode(sample.payload.to_bytes(), expect_kind="pose")
+            msg = M.decode(sample.payload.to_bytes())
+            if not isinstance(msg, (M.TickMsg, M.PoseMsg)):
+                raise M.MalformedMessage(f"a {msg.kind!r} message on an agent's tick key")
         except M.MalformedMessage:
             self.bad += 1  # the world and the agents count and log these; the status line only skips them
             return

@@ -7,8 +7,10 @@ position.
 
 One implementation serves both callers.  :func:`control_batch` evaluates the
 law for ``n`` agents at once, each with up to ``m`` neighbour bearings; the
-ideal simulator calls it with every agent, an emulated agent with ``n = 1``
-through :func:`control`.
+ideal simulator calls it with every agent.  An emulated agent is a batch of
+``n = 1``: :func:`agent_law` (as Python values) and :func:`control_one` (as a
+:class:`LawOutput`) compute that batch's numbers bit for bit, without numpy's
+small-array overhead; :func:`control` is the validating one-agent call.
 
 Notation (paper, section 4)::
 
@@ -47,13 +49,23 @@ relation.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, cast
+from typing import Any, NamedTuple, Protocol, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 Array = NDArray[np.float64]
+
+try:  # np.einsum(..., optimize=False) is exactly this call, without its Python wrapper
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - numpy < 2
+    _einsum = np.einsum
+_F64 = np.dtype(np.float64)
+_BOOL = np.dtype(np.bool_)
+_add_reduce = np.add.reduce
 
 
 class LawInputError(ValueError):
@@ -378,6 +390,289 @@ def control(
     # control_batch validates (and converts) target_p and target_v itself.
     return control_batch(
         pp[None, :], cast(Array, target_p), cast(Array, target_v), nb[None], np.ones((1, len(nb)), dtype=bool), params
+    )
+
+
+class AgentLaw(NamedTuple):
+    """One agent's law result as Python values: row ``i`` of a :class:`LawOutput`
+    with its first ``m`` neighbour slots, each field as ``.tolist()`` gives it
+    (floats, lists of floats, bools, lists of bools).
+
+    :func:`agent_law` computes it directly for an emulated agent (no output
+    arrays to build and take apart again); :meth:`output` makes the
+    :class:`LawOutput` of those numbers, :meth:`from_output` takes a row of one.
+    """
+
+    u: list[float]
+    u1: list[float]
+    u2: list[float]
+    u3: list[float]
+    ut: list[float]
+    phi: list[float]
+    radial: float
+    plane_error: float
+    V1: float
+    V2: float
+    V3: float
+    gamma: list[float]
+    pseudo: list[float]
+    violation: list[bool]
+    saturated: list[bool]
+    on_axis: bool
+    limited: bool
+    phi_array: Array  # phi as a (3,) float64 array, for the caller that sends it
+
+    @classmethod
+    def from_output(cls, out: LawOutput, row: int, m: int) -> AgentLaw:
+        """Row ``row`` of ``out`` with its first ``m`` slots (every float converted as ``float()`` does)."""
+        return cls(
+            _floats(out.u[row]), _floats(out.u1[row]), _floats(out.u2[row]), _floats(out.u3[row]),
+            _floats(out.ut[row]), _floats(out.phi[row]), float(out.radial[row]), float(out.plane_error[row]),
+            float(out.V1[row]), float(out.V2[row]), float(out.V3[row]), _floats(out.gamma[row, :m]),
+            _floats(out.pseudo[row, :m]), _bools(out.violation[row, :m]), _bools(out.saturated[row, :m]),
+            bool(out.on_axis[row]), bool(out.limited[row]), out.phi[row],
+        )
+
+    def output(self) -> LawOutput:
+        """The :class:`LawOutput` (n = 1, m slots) holding these numbers."""
+        m = len(self.gamma)
+        # One buffer for the floats, one for the flags; the fields are (1, ...) views of them.
+        buf = np.array([*self.u, *self.u1, *self.u2, *self.u3, *self.ut, self.radial, self.plane_error, self.V1,
+                        self.V2, self.V3, *self.gamma, *self.pseudo])
+        flags = np.array([self.on_axis, self.limited, *self.violation, *self.saturated], dtype=bool)
+        return LawOutput(
+            u=buf[None, 0:3],
+            u1=buf[None, 3:6],
+            u2=buf[None, 6:9],
+            u3=buf[None, 9:12],
+            ut=buf[None, 12:15],
+            phi=self.phi_array[None, :],
+            radial=buf[None, 15],
+            plane_error=buf[None, 16],
+            V1=buf[None, 17],
+            V2=buf[None, 18],
+            V3=buf[None, 19],
+            gamma=buf[None, 20 : 20 + m],
+            pseudo=buf[None, 20 + m :],
+            violation=flags[None, 2 : 2 + m],
+            saturated=flags[None, 2 + m :],
+            on_axis=flags[None, 0],
+            limited=flags[None, 1],
+        )
+
+
+def agent_law(
+    p: Array | Sequence[float],
+    target_p: Array | Sequence[float],
+    target_v: Array | Sequence[float],
+    neighbour_phi: Array | Sequence[Sequence[float]],
+    params: LawParams,
+) -> AgentLaw:
+    """The law for one agent all of whose ``m`` slots hold a neighbour, fast, as Python values.
+
+    The same numbers, bit for bit, as row 0 of::
+
+        control_batch(p[None], target_p, target_v, neighbour_phi[None], np.ones((1, m), bool), params)
+
+    (what an emulated agent used to call), in a fraction of the time: the
+    element-wise arithmetic of the 1-agent batch is done on Python floats
+    (IEEE-754 ``+ - * /`` and sqrt round exactly as numpy's), while every
+    reduction (the dot products, einsums and sums, whose summation order
+    belongs to numpy and its BLAS) and the barrier's logarithm still run in
+    numpy's own kernels, on arrays of the batch's shapes and layout.
+
+    The fast path takes ``p``, ``target_p`` and ``target_v`` as float64 arrays
+    of shape (3,) or lists/tuples of 3 Python floats, ``neighbour_phi`` as a
+    float64 array of shape (m, 3) or a list/tuple of such 3-sequences, all
+    finite, and a :class:`LogBarrier`.  Anything else (other types, shapes or
+    barriers, a non-finite value) goes through :func:`control_batch`, which
+    validates it and raises :class:`LawInputError` as usual.
+    """
+    if type(params.barrier) is LogBarrier:
+        v = _one_inputs(p, target_p, target_v, neighbour_phi)
+        if v is not None:
+            try:
+                return _agent_law(*v, params)
+            except ZeroDivisionError:  # numpy gives inf or nan there (a degenerate law.axis_eps or delta)
+                pass
+    out, m = _one_batch(p, target_p, target_v, neighbour_phi, params)
+    return AgentLaw.from_output(out, 0, m)
+
+
+def control_one(
+    p: Array | Sequence[float],
+    target_p: Array | Sequence[float],
+    target_v: Array | Sequence[float],
+    neighbour_phi: Array | Sequence[Sequence[float]],
+    params: LawParams,
+) -> LawOutput:
+    """:func:`agent_law` as a :class:`LawOutput` (n = 1): bit for bit the output of
+    ``control_batch(p[None], target_p, target_v, neighbour_phi[None], ones((1, m), bool), params)``."""
+    if type(params.barrier) is LogBarrier:
+        v = _one_inputs(p, target_p, target_v, neighbour_phi)
+        if v is not None:
+            try:
+                return _agent_law(*v, params).output()
+            except ZeroDivisionError:
+                pass
+    return _one_batch(p, target_p, target_v, neighbour_phi, params)[0]
+
+
+def _one_batch(p: Any, target_p: Any, target_v: Any, neighbour_phi: Any, params: LawParams) -> tuple[LawOutput, int]:
+    """The reference: control_batch for one agent with every slot in use (validates)."""
+    pp = _numeric("p", p)
+    nb = _numeric("neighbour_phi", neighbour_phi)
+    if nb.size == 0:
+        nb = np.zeros((0, 3))
+    m = nb.shape[0] if nb.ndim else 0
+    return control_batch(pp[None], target_p, target_v, nb[None], np.ones((1, m), dtype=bool), params), m
+
+
+def _floats(a: Array) -> list[float]:
+    """``[float(v) for v in a]``, fast for a 1-D float64 array."""
+    if a.dtype is _F64 and a.ndim == 1:
+        return a.tolist()
+    return [float(v) for v in a]
+
+
+def _bools(a: NDArray[np.bool_]) -> list[bool]:
+    """``[bool(v) for v in a]``, fast for a 1-D bool array."""
+    if a.dtype is _BOOL and a.ndim == 1:
+        return a.tolist()
+    return [bool(v) for v in a]
+
+
+def _fast_vec3(x: Any) -> list[float] | tuple[float, ...] | None:
+    """``x`` as 3 Python floats if it is in a fast-path form, else None."""
+    if type(x) is np.ndarray:
+        if x.dtype is not _F64 or x.shape != (3,):
+            return None
+        return x.tolist()
+    if (type(x) is tuple or type(x) is list) and len(x) == 3:
+        a, b, c = x
+        if type(a) is float and type(b) is float and type(c) is float:
+            return x
+    return None
+
+
+_Vec = Sequence[float]
+
+
+def _one_inputs(p: Any, target_p: Any, target_v: Any, neighbour_phi: Any) -> tuple[_Vec, _Vec, _Vec, list[_Vec]] | None:
+    """The fast path's inputs as Python floats, or None if they are not all in its forms and finite."""
+    pp, tp, tv = _fast_vec3(p), _fast_vec3(target_p), _fast_vec3(target_v)
+    if pp is None or tp is None or tv is None:
+        return None
+    # A NaN or an infinity anywhere makes the sum non-finite (so does an overflow of finite
+    # values: control_batch then computes it, or names the bad value).
+    total = pp[0] + pp[1] + pp[2] + tp[0] + tp[1] + tp[2] + tv[0] + tv[1] + tv[2]
+    if type(neighbour_phi) is np.ndarray:
+        if neighbour_phi.dtype is not _F64 or neighbour_phi.ndim != 2 or neighbour_phi.shape[1] != 3:
+            return None
+        nb: list[_Vec] = neighbour_phi.tolist()
+        for a, b, c in nb:
+            total += a + b + c
+    elif type(neighbour_phi) is list or type(neighbour_phi) is tuple:
+        nb = neighbour_phi  # type: ignore[assignment]
+        for r in nb:
+            if (type(r) is not tuple and type(r) is not list) or len(r) != 3:
+                return None
+            a, b, c = r
+            if type(a) is not float or type(b) is not float or type(c) is not float:
+                return None
+            total += a + b + c
+    else:
+        return None
+    if not math.isfinite(total):
+        return None
+    return pp, tp, tv, nb
+
+
+def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -> AgentLaw:
+    """:func:`bearing`, :func:`_evaluate` and :meth:`LogBarrier.slope` / ``value`` for one
+    agent and an all-true mask, written out on Python floats.
+
+    Each step names the batch expression it reproduces; element-wise expressions
+    keep their operation order, reductions and the logarithm run in numpy on
+    arrays of the batch's shapes (fresh C-contiguous (1, 3), (1, m) and
+    (1, m, 3)).  The mask drops out: a mask of ones multiplies by 1.0 and
+    selects the unmasked branch, which changes no bit.
+    """
+    a0, a1, a2 = params.alpha  # the floats of params._alpha
+    barrier: LogBarrier = params.barrier  # type: ignore[assignment]
+    # bearing: pit = p - target_p; plane = pit @ alpha; proj = pit - plane alpha;
+    # radial = sqrt(einsum(proj, proj)); phi = proj / radial, or the fallback on the axis
+    x0, x1, x2 = p[0] - tp[0], p[1] - tp[1], p[2] - tp[2]
+    plane = float((np.array([[x0, x1, x2]]) @ params._alpha)[0])
+    q0, q1, q2 = x0 - plane * a0, x1 - plane * a1, x2 - plane * a2
+    proj = np.array([[q0, q1, q2]])
+    radial = math.sqrt(_einsum("ij,ij->i", proj, proj)[0])
+    on_axis = radial <= params.axis_eps
+    if on_axis:
+        phi_arr = params._axis_fallback[None, :].copy()
+        f0, f1, f2 = params._axis_fallback.tolist()
+    else:
+        f0, f1, f2 = q0 / radial, q1 / radial, q2 / radial
+        phi_arr = np.array([[f0, f1, f2]])
+    # tangent = phi @ Omega(alpha)^T; diff = phi - neighbour_phi; x = einsum(diff, diff)
+    tangent = phi_arr @ params._cross_t
+    t0, t1, t2 = tangent[0].tolist()
+    m = len(nb)
+    d2 = barrier.delta**2
+    xs: list[float] = []
+    gamma: list[float] = []
+    log_arg: list[float] = []
+    value: list[float] = []
+    pseudo: list[float] = []
+    violation: list[bool] = []
+    saturated: list[bool] = []
+    v3 = gamma_sum = 0.0  # the sums over no neighbour
+    if m:
+        diff = np.array([[[f0 - r[0], f1 - r[1], f2 - r[2]] for r in nb]])
+        xs = _einsum("ijk,ijk->ij", diff, diff)[0].tolist()
+        along = _einsum("ik,ijk->ij", tangent, diff)[0].tolist()
+        # LogBarrier.slope: -1 / (max(x, threshold) - delta^2) (``threshold if threshold > x else x``
+        # is np.maximum(x, threshold), NaN included); gamma = slope * (tangent . diff); saturated = x < threshold
+        threshold = barrier.threshold
+        below = threshold - d2
+        gamma_add, arg_add = gamma.append, log_arg.append
+        for x, s in zip(xs, along):
+            c = (threshold if threshold > x else x) - d2
+            gamma_add(-1.0 / c * s)
+            arg_add(c)
+        gamma_sum = float(_add_reduce(np.array([gamma]), 1)[0])
+        # LogBarrier.value: -log(max(x, threshold) - delta^2), extended by its tangent below the threshold
+        value_add, pseudo_add = value.append, pseudo.append
+        violation_add, saturated_add = violation.append, saturated.append
+        for x, g in zip(xs, np.log(np.array([log_arg]))[0].tolist()):
+            value_add(-g if x >= threshold else -g - (x - threshold) / below)
+            pseudo_add(math.sqrt(x))
+            violation_add(x <= d2)
+            saturated_add(x < threshold)
+        v3 = 0.5 * float(_add_reduce(np.array([value]), 1)[0])
+    # u1 = (-k1 plane) alpha; u2 = (-k2 (radial - rho)) phi + (k0 radial) tangent;
+    # u3 = (-k3 sum_j gamma_ij) tangent; u = u1 + u2 + u3 + target_v
+    c1 = -params.k1 * plane
+    c2 = -params.k2 * (radial - params.rho)
+    c0 = params.k0 * radial
+    c3 = -params.k3 * gamma_sum
+    u1 = [c1 * a0, c1 * a1, c1 * a2]
+    u2 = [c2 * f0 + c0 * t0, c2 * f1 + c0 * t1, c2 * f2 + c0 * t2]
+    u3 = [c3 * t0, c3 * t1, c3 * t2]
+    u = [u1[0] + u2[0] + u3[0] + tv[0], u1[1] + u2[1] + u3[1] + tv[1], u1[2] + u2[2] + u3[2] + tv[2]]
+    limited = False
+    if params.u_max is not None:  # speed = sqrt(einsum(u, u)); u * (u_max / speed) where limited
+        ua = np.array([u])
+        speed = math.sqrt(_einsum("ij,ij->i", ua, ua)[0])
+        limited = speed > params.u_max
+        if limited:
+            scale = params.u_max / speed
+            u = [u[0] * scale, u[1] * scale, u[2] * scale]
+    e = radial - params.rho
+    # V1 = 0.5 plane**2, V2 = 0.5 (radial - rho)**2: numpy squares as x * x.
+    return AgentLaw(
+        u, u1, u2, u3, [tv[0], tv[1], tv[2]], [f0, f1, f2], radial, plane, 0.5 * (plane * plane), 0.5 * (e * e), v3,
+        gamma, pseudo, violation, saturated, on_axis, limited, phi_arr[0],
     )
 
 

@@ -6,7 +6,7 @@ Every message is one msgpack map. The header, common to all kinds, is
 key       value
 ========  =====================================================================
 ``v``     schema version, ``int``, currently :data:`VERSION` (1)
-``kind``  ``"phi"``, ``"pose"``, ``"target"``, ``"start"`` or ``"stop"``
+``kind``  ``"tick"``, ``"phi"``, ``"pose"``, ``"target"``, ``"start"`` or ``"stop"``
 ``src``   sender: an agent id (``int >= 1``) or one of :data:`NAMED_SENDERS`
 ``seq``   ``int >= 0``, counted per sender and kind
 ``t``     simulated send time in seconds, finite ``float``
@@ -17,9 +17,13 @@ and each kind adds its own fields:
 ==========  ======================  =========================================
 kind        extra keys              meaning
 ==========  ======================  =========================================
-``phi``     ``phi``: 3 floats       agent -> world -> agents: the sender's unit
-                                    bearing projected in the target plane
-``pose``    ``p``: 3 floats         agent -> world: the sender's true position
+``tick``    ``p``, ``phi``: 3 fl.   agent -> world, once per control tick: the
+                                    sender's true position and its phi^alpha
+``phi``     ``phi``: 3 floats       world -> agents: a neighbour's unit bearing
+                                    projected in the target plane (the world
+                                    forwards only this part of a ``tick``)
+``pose``    ``p``: 3 floats         agent -> world: the position alone, on the
+                                    ticks before the agent has a phi^alpha
 ``target``  ``p``, ``vel``: 3 fl.   target -> world -> agents: target state
 ``start``   ``epoch``, ``scale``    launcher -> all: unix wall time of sim
                                     t = 0, sim seconds per wall second (> 0)
@@ -35,6 +39,11 @@ is strict: anything it does not fully understand raises
 :class:`MalformedMessage` (and nothing else), so a receiver can drop a bad
 message with one ``except`` clause. Unknown keys are rejected too: any change
 of the map's shape is a new schema version.
+
+**Batches.** The world hands an agent every copy due at one instant in one
+payload: the copies' msgpack maps one after another (a msgpack stream), each
+exactly as it would travel alone. :func:`decode_batch` reads such a payload
+and validates each message on its own; a single message is a batch of one.
 
 Ints are at most :data:`MAX_INT` (``2**64 - 1``, the largest msgpack
 carries), so that every message that can be constructed can be encoded.
@@ -54,6 +63,8 @@ import msgpack
 import numpy as np
 
 __all__ = [
+    "MAX_BATCH",
+    "MAX_BATCH_BYTES",
     "MAX_BYTES",
     "MAX_INT",
     "NAMED_SENDERS",
@@ -66,8 +77,10 @@ __all__ = [
     "StartMsg",
     "StopMsg",
     "TargetMsg",
+    "TickMsg",
     "Vec3",
     "decode",
+    "decode_batch",
     "encode",
 ]
 
@@ -81,6 +94,12 @@ The biggest valid message (a ``target`` with large ints and long floats) is
 under 120 bytes; the limit keeps a hostile or corrupt payload from costing
 the world's hot path more than a bounded amount of work.
 """
+
+MAX_BATCH: Final = 1000
+"""Most messages in one batch (the world splits larger ones)."""
+
+MAX_BATCH_BYTES: Final = MAX_BATCH * MAX_BYTES
+"""Largest batch payload :func:`decode_batch` will look at."""
 
 MAX_INT: Final = 2**64 - 1
 """Largest ``src`` or ``seq``: msgpack carries no larger int."""
@@ -219,6 +238,39 @@ def _set(obj: object, name: str, value: object) -> None:
 # Message kinds. Constructing one validates and normalises it, so a message
 # that exists is one that encodes and decodes back to itself; decode() relies
 # on the same checks, so there is one source of truth for what is valid.
+
+
+@dataclass(frozen=True, slots=True)
+class TickMsg:
+    """What an agent sends the world each control tick: its pose and its phi^alpha.
+
+    One message per tick instead of two. The world uses ``p`` for the range
+    check and forwards only ``phi`` (as a :class:`PhiMsg` with the same
+    ``src``, ``seq`` and ``t``), so agents hear nothing but phi^alpha.
+
+    Attributes
+    ----------
+    src, seq, t
+        As in :class:`PhiMsg`.
+    p : tuple of 3 float
+        True position, metres.
+    phi : tuple of 3 float
+        The agent's phi^alpha.
+    """
+
+    kind: ClassVar[Literal["tick"]] = "tick"
+    src: int
+    seq: int
+    t: float
+    p: Vec3
+    phi: Vec3
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _agent_src("tick", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "p", _vec3("p", self.p))
+        _set(self, "phi", _vec3("phi", self.phi))
 
 
 @dataclass(frozen=True, slots=True)
@@ -361,12 +413,13 @@ class StopMsg:
         _set(self, "t", _real("t", self.t))
 
 
-Message: TypeAlias = PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg
+Message: TypeAlias = TickMsg | PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg
 
 # Wire keys of each kind, header included: decode() compares the map's key
 # set against these in one operation.
 _HEADER: Final = ("v", "kind", "src", "seq", "t")
 _KEYS: Final[dict[str, frozenset[str]]] = {
+    "tick": frozenset(_HEADER + ("p", "phi")),
     "phi": frozenset(_HEADER + ("phi",)),
     "pose": frozenset(_HEADER + ("p",)),
     "target": frozenset(_HEADER + ("p", "vel")),
@@ -397,7 +450,10 @@ def encode(msg: Message) -> bytes:
     # generic dataclasses.asdict().
     tm = type(msg)
     d: dict[str, Any]
-    if tm is PhiMsg:
+    if tm is TickMsg:
+        d = {"v": VERSION, "kind": "tick", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "p": msg.p, "phi": msg.phi}  # type: ignore[union-attr]
+    elif tm is PhiMsg:
         d = {"v": VERSION, "kind": "phi", "src": msg.src, "seq": msg.seq, "t": msg.t,
              "phi": msg.phi}  # type: ignore[union-attr]
     elif tm is PoseMsg:
@@ -416,6 +472,8 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(d, use_bin_type=True)
 
 
+@overload
+def decode(data: bytes, *, expect_kind: Literal["tick"], expect_src: Sender | None = None) -> TickMsg: ...
 @overload
 def decode(data: bytes, *, expect_kind: Literal["phi"], expect_src: Sender | None = None) -> PhiMsg: ...
 @overload
@@ -476,6 +534,65 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
     except Exception as exc:  # noqa: BLE001
         detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
         raise MalformedMessage(f"payload: not one msgpack object ({detail})") from None
+    return _from_obj(obj, expect_kind, expect_src)
+
+
+def decode_batch(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | None = None) -> list[Message | MalformedMessage]:
+    """Parse a batch (a msgpack stream of messages) and validate each message.
+
+    Returns one item per message in the batch, in order: the message, or the
+    :class:`MalformedMessage` saying what is wrong with it, so a receiver keeps
+    the good messages of a batch and counts the bad ones. ``expect_kind`` and
+    ``expect_src`` are checked per message, as by :func:`decode`. A payload
+    that is not bytes or is over :data:`MAX_BATCH_BYTES` is one problem; bytes
+    that stop being msgpack end the batch with a problem (what follows cannot
+    be framed), and so does an item that is not a map (the payload is not a
+    stream of messages); more than :data:`MAX_BATCH` messages are refused past the limit.
+    """
+    tdata = type(data)
+    if tdata is bytes or tdata is bytearray:
+        size = len(data)
+    elif tdata is memoryview:
+        size = data.nbytes
+    else:
+        return [MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")]
+    if size > MAX_BATCH_BYTES:
+        return [MalformedMessage(f"payload: {size} bytes is over the batch limit of {MAX_BATCH_BYTES}")]
+    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=MAX_BATCH_BYTES)
+    unpacker.feed(data)
+    out: list[Message | MalformedMessage] = []
+    start = 0
+    while True:
+        try:
+            obj = unpacker.unpack()
+        except msgpack.OutOfData:  # the end: after the last message, or inside one
+            if start < size:
+                out.append(MalformedMessage("payload: not one msgpack object (truncated)"))
+            elif size == 0:
+                out.append(MalformedMessage("payload: empty"))
+            return out
+        except Exception as exc:  # noqa: BLE001  (as in decode: hostile bytes are the sender's fault)
+            detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            out.append(MalformedMessage(f"payload: not one msgpack object ({detail})"))
+            return out
+        end = unpacker.tell()
+        if type(obj) is not dict:  # not a stream of messages: nothing more of it is read
+            out.append(MalformedMessage(f"payload: expected a msgpack map, got {type(obj).__name__}"))
+            return out
+        if len(out) >= MAX_BATCH:
+            out.append(MalformedMessage(f"payload: more than {MAX_BATCH} messages in one batch"))
+            return out
+        try:
+            if end - start > MAX_BYTES:
+                raise MalformedMessage(f"payload: {end - start} bytes is over the limit of {MAX_BYTES}")
+            out.append(_from_obj(obj, expect_kind, expect_src))
+        except MalformedMessage as exc:
+            out.append(exc)
+        start = end
+
+
+def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> Message:
+    """Validate one unpacked msgpack object as a message (the shared half of decode and decode_batch)."""
     if type(obj) is not dict:
         raise MalformedMessage(f"payload: expected a msgpack map, got {type(obj).__name__}")
 
@@ -500,7 +617,9 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
 
     # The constructors validate and normalise every field.
     msg: Message
-    if kind == "phi":
+    if kind == "tick":
+        msg = TickMsg(obj["src"], obj["seq"], obj["t"], obj["p"], obj["phi"])
+    elif kind == "phi":
         msg = PhiMsg(obj["src"], obj["seq"], obj["t"], obj["phi"])
     elif kind == "pose":
         msg = PoseMsg(obj["src"], obj["seq"], obj["t"], obj["p"])

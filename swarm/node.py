@@ -124,28 +124,79 @@ class Node:
         src_from_key: Callable[[str], int | str | None] | None = None,
     ) -> None:
         """Subscribe to ``key``; ``handler(msg, key)`` gets only valid messages of ``kind`` (or kinds)."""
-        assert self.session is not None
         kinds = (kind,) if isinstance(kind, str) else kind
-        one_kind = kinds[0] if len(kinds) == 1 else None
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            if self.closing.is_set():
-                return  # shutting down: inputs are no longer handled (a stopped agent still drains its input)
-            key_str = str(sample.key_expr)
-            try:
-                expect = src_from_key(key_str) if src_from_key else None
-                if src_from_key and expect is None:
-                    raise M.MalformedMessage(f"key {key_str!r} names no valid sender")
-                msg = M.decode(sample.payload.to_bytes(), expect_kind=one_kind, expect_src=expect)
-                if msg.kind not in kinds:
-                    raise M.MalformedMessage(f"field 'kind': expected one of {', '.join(kinds)}, got {msg.kind!r}")
-            except M.MalformedMessage as exc:
-                self._refuse(key_str, exc.reason)
+        def on_payload(key_str: str, payload: bytes) -> None:
+            msg = self.accept(key_str, payload, kinds, src_from_key)
+            if msg is None:
                 return
             try:
                 handler(msg, key_str)
             except Exception:  # a handler bug must not kill Zenoh's callback thread silently
                 log.exception("%s: handling a %s message on %s failed", self.name, kind, key_str)
+
+        self.subscribe_raw(key, on_payload)
+
+    def subscribe_raw(self, key: str, handler: Callable[[str, bytes], None]) -> None:
+        """Subscribe to ``key``; ``handler(key, payload)`` gets the bytes, undecoded (a process that
+        decodes on its own thread, with :meth:`accept`, keeps Zenoh's callback to a hand-off)."""
+        assert self.session is not None
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self.closing.is_set():
+                return  # shutting down: inputs are no longer handled (a stopped agent still drains its input)
+            handler(str(sample.key_expr), sample.payload.to_bytes())
+
+        self._undeclare.append(self.session.declare_subscriber(key, on_sample))
+
+    def accept(
+        self,
+        key: str,
+        payload: bytes,
+        kinds: tuple[str, ...],
+        src_from_key: Callable[[str], int | str | None] | None = None,
+    ) -> Any:
+        """The message in ``payload``, if it is valid, of one of ``kinds``, and from the sender its key
+        names (``src_from_key``); otherwise None, the payload refused: counted and logged with its reason."""
+        try:
+            expect = src_from_key(key) if src_from_key else None
+            if src_from_key and expect is None:
+                raise M.MalformedMessage(f"key {key!r} names no valid sender")
+            msg = M.decode(payload, expect_kind=kinds[0] if len(kinds) == 1 else None, expect_src=expect)
+            if msg.kind not in kinds:
+                raise M.MalformedMessage(f"field 'kind': expected one of {', '.join(kinds)}, got {msg.kind!r}")
+        except M.MalformedMessage as exc:
+            self._refuse(key, exc.reason)
+            return None
+        return msg
+
+    def subscribe_batches(
+        self, key: str, kind: str | tuple[str, ...], handler: Callable[[list[Any], str], None]
+    ) -> None:
+        """Subscribe to batches on ``key`` (see :func:`swarm.messages.decode_batch`):
+        ``handler(msgs, key)`` gets, once per batch, its valid messages of ``kind`` (or kinds),
+        in order; each bad message of a batch is refused alone, as by :meth:`subscribe`."""
+        assert self.session is not None
+        kinds = (kind,) if isinstance(kind, str) else kind
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self.closing.is_set():
+                return
+            key_str = str(sample.key_expr)
+            good = []
+            for item in M.decode_batch(sample.payload.to_bytes()):
+                if isinstance(item, M.MalformedMessage):
+                    self._refuse(key_str, item.reason)
+                elif item.kind not in kinds:
+                    self._refuse(key_str, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
+                else:
+                    good.append(item)
+            if not good:
+                return
+            try:
+                handler(good, key_str)
+            except Exception:  # as in subscribe: a handler bug must not kill Zenoh's callback thread silently
+                log.exception("%s: handling a batch on %s failed", self.name, key_str)
 
         self._undeclare.append(self.session.declare_subscriber(key, on_sample))
 

@@ -23,13 +23,18 @@ Other records (``event``, ``msg``, ...) are described where they are written.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from itertools import chain
 from typing import Any
 
 import numpy as np
 
-from swarm.law import LawOutput
+from swarm.law import AgentLaw, LawOutput
 from swarm.logfile import finite
+
+
+_F64 = np.dtype(np.float64)
 
 
 def tick_record(
@@ -50,35 +55,70 @@ def tick_record(
     slot order (so ``out.pseudo[row, :len(nbr_ids)]`` lines up with it when the
     caller packs neighbours first, as both callers do).
     """
-    m = len(nbr_ids)
-    ids = [int(j) for j in nbr_ids]
+    law = AgentLaw.from_output(out, row, len(nbr_ids))
+    return agent_tick_record(t, k, p, law, nbr_ids, disturbance=disturbance, target_p=target_p, late=late)
+
+
+def agent_tick_record(
+    t: float,
+    k: int,
+    p: np.ndarray | Sequence[float],
+    law: AgentLaw,
+    nbr_ids: Sequence[int],
+    *,
+    disturbance: np.ndarray | Sequence[float],
+    target_p: np.ndarray | Sequence[float],
+    late: float = 0.0,
+) -> dict[str, Any]:
+    """:func:`tick_record` from one agent's law result as Python values (:func:`swarm.law.agent_law`).
+
+    ``law`` holds the first ``len(nbr_ids)`` neighbour slots.  Vectors are
+    written as lists of Python floats and must be finite: a NaN or an infinity
+    raises ``ValueError`` naming the vector (:func:`swarm.logfile.finite`);
+    the scalars are written as they are.  One sum over every vector checks
+    them all at once.
+    """
+    ids = list(map(int, nbr_ids))
+    pl, ud, tp = _vector(p), _vector(disturbance), _vector(target_p)
+    vectors = (pl, law.u, law.u1, law.u2, law.u3, law.ut, ud, law.phi, law.pseudo, law.gamma, tp)
+    # A NaN or an infinity anywhere makes the sum non-finite (so may an overflow: then nothing raises).
+    if not math.isfinite(sum(chain(*vectors))):
+        for v in vectors:  # in record order: the first non-finite vector raises
+            finite(v)
     return {
         "kind": "tick",
         "t": float(t),
         "k": int(k),
-        "p": finite(p),
-        "u": finite(out.u[row]),
-        "u1": finite(out.u1[row]),
-        "u2": finite(out.u2[row]),
-        "u3": finite(out.u3[row]),
-        "ut": finite(out.ut[row]),
-        "ud": finite(disturbance),
-        "phi": finite(out.phi[row]),
-        "plane": float(out.plane_error[row]),
-        "radial": float(out.radial[row]),
-        "V1": float(out.V1[row]),
-        "V2": float(out.V2[row]),
-        "V3": float(out.V3[row]),
+        "p": pl,
+        "u": law.u,
+        "u1": law.u1,
+        "u2": law.u2,
+        "u3": law.u3,
+        "ut": law.ut,
+        "ud": ud,
+        "phi": law.phi,
+        "plane": law.plane_error,
+        "radial": law.radial,
+        "V1": law.V1,
+        "V2": law.V2,
+        "V3": law.V3,
         "nbrs": ids,
-        "pseudo": finite(out.pseudo[row, :m]),
-        "gamma": finite(out.gamma[row, :m]),
-        "violation": [j for j, v in zip(ids, out.violation[row, :m]) if v],
-        "saturated": [j for j, v in zip(ids, out.saturated[row, :m]) if v],
-        "on_axis": bool(out.on_axis[row]),
-        "limited": bool(out.limited[row]),
-        "tp": finite(target_p),
+        "pseudo": law.pseudo,
+        "gamma": law.gamma,
+        "violation": [j for j, v in zip(ids, law.violation) if v] if any(law.violation) else [],
+        "saturated": [j for j, v in zip(ids, law.saturated) if v] if any(law.saturated) else [],
+        "on_axis": law.on_axis,
+        "limited": law.limited,
+        "tp": tp,
         "late": float(late),
     }
+
+
+def _vector(values: Any) -> list[float]:
+    """A vector as a new list of Python floats, as :func:`swarm.logfile.finite` converts it (unchecked)."""
+    if type(values) is np.ndarray and values.dtype is _F64 and values.ndim == 1:
+        return values.tolist()
+    return [float(v) for v in values]
 
 
 def target_record(t: float, p: np.ndarray, v: np.ndarray, seq: int) -> dict[str, Any]:

@@ -9,7 +9,8 @@ Layout (the same for ideal and emulated runs)::
                           its pid, role, start/stop time and exit status
         logs/agent-<i>.jsonl   each agent's ticks (see swarm.records)
         logs/target.jsonl      the target's published states
-        logs/world.jsonl       emulated runs: every message copy the world handled
+        logs/world.jsonl       emulated runs: every message the world heard, with the fate of each
+                               copy, and every publication (see swarm.worldlog)
         logs/launcher.jsonl    emulated runs: lifecycle events
 """
 

@@ -13,10 +13,9 @@ Topology: the launcher runs a router inside its own process
 
 Key layout for one run (see :class:`Keys`)::
 
-    <prefix>/agent/<i>/phi        agent i -> world: its own phi^alpha
-    <prefix>/agent/<i>/pose       agent i -> world: its true pose
+    <prefix>/agent/<i>/tick       agent i -> world: its pose and phi^alpha, once a tick
     <prefix>/target/state         target -> world
-    <prefix>/deliver/<j>/phi      world -> agent j: relayed phi messages
+    <prefix>/deliver/<j>/phi      world -> agent j: relayed phi messages, batched
     <prefix>/deliver/<j>/target   world -> agent j: relayed target state
     <prefix>/control              launcher -> all: start / stop
     <prefix>/alive/<role>/<id>    liveliness tokens
@@ -113,11 +112,11 @@ class Keys:
     """The key expressions of one run, all under ``swarm/<run_id>``.
 
     >>> k = Keys("r1")
-    >>> k.phi_out(3)
-    'swarm/r1/agent/3/phi'
-    >>> k.agent_of("swarm/r1/agent/3/phi")
+    >>> k.tick_out(3)
+    'swarm/r1/agent/3/tick'
+    >>> k.agent_of("swarm/r1/agent/3/tick")
     3
-    >>> k.agent_of("swarm/r2/agent/3/phi") is None
+    >>> k.agent_of("swarm/r2/agent/3/tick") is None
     True
     """
 
@@ -131,23 +130,14 @@ class Keys:
         return f"{KEY_ROOT}/{self.run_id}"
 
     # agents -> world
-    def phi_out(self, i: int) -> str:
-        """Where agent ``i`` publishes its own phi^alpha (read by the world)."""
-        return f"{self.prefix}/agent/{_check_index('agent id', i)}/phi"
-
-    def pose_out(self, i: int) -> str:
-        """Where agent ``i`` publishes its true pose (world and logs only)."""
-        return f"{self.prefix}/agent/{_check_index('agent id', i)}/pose"
+    def tick_out(self, i: int) -> str:
+        """Where agent ``i`` publishes its pose and phi^alpha every tick (read by the world and the launcher)."""
+        return f"{self.prefix}/agent/{_check_index('agent id', i)}/tick"
 
     @property
-    def phi_out_all(self) -> str:
-        """Wildcard over every agent's :meth:`phi_out` (the world subscribes here)."""
-        return f"{self.prefix}/agent/*/phi"
-
-    @property
-    def pose_out_all(self) -> str:
-        """Wildcard over every agent's :meth:`pose_out`."""
-        return f"{self.prefix}/agent/*/pose"
+    def tick_out_all(self) -> str:
+        """Wildcard over every agent's :meth:`tick_out` (the world subscribes here)."""
+        return f"{self.prefix}/agent/*/tick"
 
     # target -> world
     @property
@@ -193,10 +183,10 @@ class Keys:
         """The world's periodic counters, for the launcher's status line."""
         return f"{self.prefix}/status/world"
 
-    def agent_of(self, key: str | zenoh.KeyExpr, channel: str | None = "phi") -> int | None:
+    def agent_of(self, key: str | zenoh.KeyExpr, channel: str | None = "tick") -> int | None:
         """Agent id in ``<prefix>/agent/<i>/<channel>``, or None.
 
-        ``channel=None`` accepts any channel (``phi`` or ``pose``). Returns
+        ``channel=None`` accepts any channel. Returns
         None for a key of another run, another layout or a non-canonical id
         (``-1``, ``03``, ``x``), so a subscriber can ignore what it does not own.
         """

@@ -2,10 +2,13 @@
 
 The hand-made run has three agents ticking at t = 0, 0.5 and 1.0 s (agent 3
 waits for the target at its first tick) and covers every outcome: a delivery,
-a loss, a burst drop, a copy still in flight, copies out of range.  Each
-mutation breaks exactly one rule and must produce exactly one kind of
-unexplained item; what the end of a run explains must be classified, not
-reported as an error, and not hidden either.
+a loss, a burst drop, a copy still in flight, copies out of range.  Its world
+log is written in the columnar form (:mod:`swarm.worldlog`, through
+:mod:`worldlog_writer`) from what happened to each copy.  Each mutation
+breaks exactly one rule and must produce exactly one kind of unexplained
+item; what the end of a run explains must be classified, not reported as an
+error, and not hidden either.  A run recorded per copy, before the columnar
+log, still balances.
 """
 
 from __future__ import annotations
@@ -13,10 +16,12 @@ from __future__ import annotations
 import copy
 import json
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pytest
+from worldlog_writer import Fate, Message, delivered, dropped, entries, in_flight, phi, target, write
 
 from swarm import rundir
 from swarm.accounting import EXPLAINED, UNEXPLAINED, RunRecords, check, check_run, format_report
@@ -37,75 +42,74 @@ def stop(t: float) -> Rec:
     return {"kind": "event", "t": t, "event": "stop", "reason": "duration reached"}
 
 
-def sent(src: int, seq: int, t_sent: float, t_recv: float, out: list[int]) -> Rec:
-    return {"kind": "sent", "type": "phi", "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv, "range": out}
+@dataclass
+class Run:
+    """A hand-made run: the agents' and the target's logs, and what the world did with each message."""
+
+    agents: dict[int, list[Rec]]
+    messages: list[Message]
+    events: list[tuple[float, Rec]]  # the world's other records, at their times
+    t_end: float | None  # when the world listed what was still in flight (None: it was killed)
+    target: list[Rec] = field(default_factory=list)
+    n: int = 3
+    duplicate: float = 0.0
+    edits: list[Callable[[list[Rec]], None]] = field(default_factory=list)  # applied to the written log
+
+    def records(self) -> RunRecords:
+        world = write(self.messages, self.events, self.t_end).records
+        for edit in self.edits:
+            edit(world)
+        return RunRecords(n=self.n, duplicate=self.duplicate, agents=self.agents, world=world, target=self.target)
+
+    def msg(self, src: int | str, seq: int) -> Message:
+        typ = "target" if src == "target" else "phi"
+        (m,) = [m for m in self.messages if (m.type, m.src, m.seq) == (typ, src, seq)]
+        return m
+
+    def fate(self, src: int | str, seq: int, dst: int) -> Fate:
+        (c,) = [c for c in self.msg(src, seq).copies if c.dst == dst]
+        return c
 
 
-def delivered(src: int, dst: int, seq: int, t_sent: float, due: float, t_out: float, delay: float) -> Rec:
-    return {
-        "kind": "msg", "type": "phi", "src": src, "dst": dst, "seq": seq, "t_sent": t_sent,
-        "outcome": "delivered", "delay": delay, "distance": 0.3, "t_delivered": t_out,
-        "latency": t_out - t_sent, "overhead": t_out - due,
-    }
+D = 0.01  # link delay
+R = 0.3  # every pair's distance
 
 
-def dropped(src: int, dst: int, seq: int, t_sent: float, reason: str = "loss") -> Rec:
-    return {"kind": "msg", "type": "phi", "src": src, "dst": dst, "seq": seq, "t_sent": t_sent,
-            "outcome": "dropped", "reason": reason, "distance": 0.3}
-
-
-def in_flight(src: int, dst: int, seq: int, t_sent: float, delay: float) -> Rec:
-    return {"kind": "msg", "type": "phi", "src": src, "dst": dst, "seq": seq, "t_sent": t_sent,
-            "outcome": "in_flight", "delay": delay, "distance": 0.3}
-
-
-def target_copy(dst: int, seq: int, t: float) -> Rec:
-    return {"kind": "msg", "type": "target", "src": "target", "dst": dst, "seq": seq, "t_sent": t,
-            "outcome": "delivered", "delay": 0.0, "t_delivered": t + 0.001, "latency": 0.001, "overhead": 0.0}
-
-
-def balanced() -> RunRecords:
+def balanced() -> Run:
     """A small run whose accounts balance (see the module docstring)."""
-    d = 0.01  # link delay
     agents = {
         1: [tick(0, 0.0), tick(1, 0.5, [[2, 0, 0.001, 0.0125]]), tick(2, 1.0), stop(1.0)],
         2: [tick(0, 0.001), tick(1, 0.501), tick(2, 1.001), stop(1.001)],
         3: [tick(0, 0.002, kind="wait"), tick(1, 0.502, [[1, 0, 0.0, 0.0121]]), tick(2, 1.002), stop(1.002)],
     }
-    world = [
-        {"kind": "event", "t": -0.5, "event": "start"},
-        sent(1, 0, 0.0, 0.001, []),
-        dropped(1, 2, 0, 0.0),
-        sent(2, 0, 0.001, 0.002, [3]),
-        delivered(1, 3, 0, 0.0, 0.011, 0.0115, d),
-        delivered(2, 1, 0, 0.001, 0.012, 0.0122, d),
-        sent(1, 1, 0.5, 0.501, [2, 3]),
-        sent(2, 1, 0.501, 0.502, [1, 3]),
-        sent(3, 1, 0.502, 0.503, []),
-        dropped(3, 1, 1, 0.502, "burst"),
-        sent(1, 2, 1.0, 1.001, [2, 3]),
-        sent(2, 2, 1.001, 1.002, [1, 3]),
-        sent(3, 2, 1.002, 1.003, [1, 2]),
-        in_flight(3, 2, 1, 0.502, d),  # written when the world stopped
-        {"kind": "event", "t": 1.6, "event": "stop"},
+    messages = [
+        # One target state, delivered to everyone before the first tick.
+        target(0, -0.2, -0.199, *(delivered(j, -0.199, -0.199) for j in (1, 2, 3))),
+        phi(1, 0, 0.0, 0.001, dropped(2, distance=R), delivered(3, 0.001 + D, 0.0115, R)),
+        phi(2, 0, 0.001, 0.002, delivered(1, 0.002 + D, 0.0122, R), out_of_range=[3]),
+        phi(1, 1, 0.5, 0.501, out_of_range=[2, 3]),
+        phi(2, 1, 0.501, 0.502, out_of_range=[1, 3]),
+        phi(3, 1, 0.502, 0.503, dropped(1, "burst", R), in_flight(2, 0.503 + D, R)),  # in flight when the world stopped
+        phi(1, 2, 1.0, 1.001, out_of_range=[2, 3]),
+        phi(2, 2, 1.001, 1.002, out_of_range=[1, 3]),
+        phi(3, 2, 1.002, 1.003, out_of_range=[1, 2]),
     ]
-    # One target state, delivered to everyone before the first tick.
-    world[1:1] = [target_copy(j, 0, -0.2) for j in (1, 2, 3)]
-    target = [{"kind": "state", "t": -0.2, "seq": 0, "p": [0, 0, 0], "v": [0, 0, 0]}]
-    return RunRecords(n=3, agents=agents, world=world, target=target)
+    events = [(-0.5, {"kind": "event", "t": -0.5, "event": "start"}), (1.6, {"kind": "event", "t": 1.6, "event": "stop"})]
+    target_log = [{"kind": "state", "t": -0.2, "seq": 0, "p": [0, 0, 0], "v": [0, 0, 0]}]
+    return Run(agents, messages, events, 1.6, target_log)
 
 
-def find(records: list[Rec], **match: Any) -> int:
-    hits = [i for i, r in enumerate(records) if all(r.get(k) == v for k, v in match.items())]
-    assert len(hits) == 1, (match, hits)
-    return hits[0]
+def stop_world_at(run: Run, t: float) -> None:
+    """The world stops at ``t`` (and lists what is in flight then)."""
+    run.events[-1] = (t, {"kind": "event", "t": t, "event": "stop"})
+    run.t_end = t
 
 
 # -- the balanced run -------------------------------------------------------------
 
 
 def test_a_balanced_run_is_ok_and_counted() -> None:
-    report = check(balanced())
+    report = check(balanced().records())
     assert report.ok, format_report(report)
     assert report.unexplained == {} and report.explained == {}
     c = report.counts
@@ -113,7 +117,9 @@ def test_a_balanced_run_is_ok_and_counted() -> None:
     assert (c.in_range, c.out_of_range) == (5, 11)
     assert (c.delivered, c.duplicates, c.in_flight, c.received) == (2, 0, 1, 2)
     assert c.dropped == {"burst": 1, "loss": 1}
-    assert c.loss_ratio == pytest.approx(2 / 5)
+    # delivered / (delivered + dropped): the copy in flight was never decided
+    assert report.delivery.ratio == pytest.approx(2 / 4)
+    assert (report.delivery.delivered, report.delivery.in_flight, report.delivery.dropped) == (2, 1, {"burst": 1, "loss": 1})
     assert (c.target_states, c.target_delivered) == (1, 3)
     assert report.world_stop == 1.6
     assert set(report.links) == {(1, 2), (1, 3), (2, 1), (3, 1), (3, 2)}
@@ -124,88 +130,98 @@ def test_a_balanced_run_is_ok_and_counted() -> None:
     assert report.rx_latency.max == pytest.approx(0.0121 - 0.0)
     text = format_report(report)
     assert text.startswith("accounting: OK") and "loss 1" in text and "burst 1" in text
+    assert "in flight 1; delivery ratio 0.5000; received 2" in text
+    assert "  1->3: 1/1 1.000  " in text and "  3->2: 0/0 nan  " in text
 
 
 # -- one broken rule, one kind of unexplained item -----------------------------------
 
 
-def drop_rx(rec: RunRecords) -> None:
+def drop_rx(run: Run) -> None:
     """Agent 3 never lists 1:0, which the world delivered to it at t = 0.0115."""
-    rec.agents[3][1]["rx"] = []
+    run.agents[3][1]["rx"] = []
 
 
-def phantom_rx(rec: RunRecords) -> None:
+def phantom_rx(run: Run) -> None:
     """Agent 1 lists 2:1, which was out of range: never delivered."""
-    rec.agents[1][2]["rx"] = [[2, 1, 0.501, 0.51]]
+    run.agents[1][2]["rx"] = [[2, 1, 0.501, 0.51]]
 
 
-def lose_sent(rec: RunRecords) -> None:
+def lose_sent(run: Run) -> None:
     """The world never logs agent 1's tick 1 (all its copies were out of range)."""
-    del rec.world[find(rec.world, kind="sent", src=1, seq=1)]
+    run.messages.remove(run.msg(1, 1))
 
 
-def unknown_sent(rec: RunRecords) -> None:
+def unknown_sent(run: Run) -> None:
     """The world logs 2:1, which agent 2 never logged sending (its log goes on to tick 2)."""
-    del rec.agents[2][1]
+    del run.agents[2][1]
 
 
-def lose_outcome(rec: RunRecords) -> None:
-    del rec.world[find(rec.world, kind="msg", src=1, dst=2, seq=0)]
+def lose_outcome(run: Run) -> None:
+    """The sent record of 1:0 has no entry for agent 2, in range."""
+    run.msg(1, 0).copies.remove(run.fate(1, 0, 2))
 
 
-def outcome_out_of_range(rec: RunRecords) -> None:
-    rec.world.insert(10, dropped(1, 2, 1, 0.5))
+def outcome_out_of_range(run: Run) -> None:
+    """1:1 names agent 2 out of range, and drops a copy to it."""
+    run.msg(1, 1).copies.append(dropped(2))
 
 
-def orphan_outcome(rec: RunRecords) -> None:
-    rec.world.insert(10, dropped(2, 3, 9, 0.3))
+def publish_unsent(run: Run) -> None:
+    """The world publishes a copy of 2:9, a message it never logged (its drops live in sent records: this is
+    the outcome without a sent record that the columnar log can have)."""
+    run.events.append((0.3, {"kind": "out", "type": "phi", "dst": 3, "t": 0.3, "src": [2], "seq": [9], "due": [0.3]}))
 
 
-def deliver_twice(rec: RunRecords) -> None:
+def list_unscheduled(run: Run) -> None:
+    """The world lists 3:1 -> 2 in flight with a due that is not the one it scheduled (a copy's record
+    that disagrees with its sent record: the columnar log's record mismatch)."""
+    def edit(world: list[Rec]) -> None:
+        [(r, k)] = entries(world, "in_flight", src=3, seq=1, dst=2)
+        r["due"][k] += 0.001
+    run.edits.append(edit)
+
+
+def deliver_twice(run: Run) -> None:
     """A second copy of 1:0 to agent 3 (and agent 3 received both): no duplication configured."""
-    rec.world.insert(10, delivered(1, 3, 0, 0.0, 0.011, 0.0119, 0.01))
-    rec.agents[3][1]["rx"].append([1, 0, 0.0, 0.0122])
+    run.msg(1, 0).copies.append(delivered(3, 0.011, 0.0119, R))
+    run.agents[3][1]["rx"].append([1, 0, 0.0, 0.0122])
 
 
-def drop_and_deliver(rec: RunRecords) -> None:
-    rec.world.insert(10, dropped(1, 3, 0, 0.0))
+def drop_and_deliver(run: Run) -> None:
+    run.msg(1, 0).copies.append(dropped(3))
 
 
-def deliver_early(rec: RunRecords) -> None:
+def deliver_early(run: Run) -> None:
     """2:0 reached the world at 0.002 with a 10 ms delay, but went out at 0.008."""
-    i = find(rec.world, kind="msg", src=2, dst=1, seq=0)
-    rec.world[i] = delivered(2, 1, 0, 0.001, 0.012, 0.008, 0.01)
-    rec.agents[1][1]["rx"] = [[2, 0, 0.001, 0.0085]]
+    run.fate(2, 0, 1).out = 0.008
+    run.agents[1][1]["rx"] = [[2, 0, 0.001, 0.0085]]
 
 
-def restamp_rx(rec: RunRecords) -> None:
-    rec.agents[1][1]["rx"] = [[2, 0, 0.004, 0.0125]]
+def restamp_rx(run: Run) -> None:
+    run.agents[1][1]["rx"] = [[2, 0, 0.004, 0.0125]]
 
 
-def received_before_sent(rec: RunRecords) -> None:
+def received_before_sent(run: Run) -> None:
     """Agent 3 says it got 1:0 before agent 1 sent it (and the stamp matches)."""
-    rec.agents[3][1]["rx"] = [[1, 0, 0.0, -0.001]]
+    run.agents[3][1]["rx"] = [[1, 0, 0.0, -0.001]]
 
 
-def restamp_copy(rec: RunRecords) -> None:
-    """The world's record of a copy carries its own arrival time instead of the sender's stamp."""
-    rec.world[find(rec.world, kind="msg", src=1, dst=3, seq=0)]["t_sent"] = 0.001
+def bad_range_list(run: Run) -> None:
+    run.msg(1, 2).range = [1, 2, 3]
 
 
-def bad_range_list(rec: RunRecords) -> None:
-    rec.world[find(rec.world, kind="sent", src=1, seq=2)]["range"] = [1, 2, 3]
+def tick_twice(run: Run) -> None:
+    run.agents[2].insert(2, tick(1, 0.51))
 
 
-def tick_twice(rec: RunRecords) -> None:
-    rec.agents[2].insert(2, tick(1, 0.51))
+def unnamed_drop(run: Run) -> None:
+    run.fate(3, 1, 1).reason = None
 
 
-def unnamed_drop(rec: RunRecords) -> None:
-    rec.world[find(rec.world, kind="msg", src=3, dst=1, seq=1)]["reason"] = None
-
-
-def lose_target_copy(rec: RunRecords) -> None:
-    del rec.world[find(rec.world, kind="msg", type="target", dst=2)]
+def lose_target_copy(run: Run) -> None:
+    """The world never publishes the target state's copy to agent 2."""
+    run.fate("target", 0, 2).out = None
 
 
 @pytest.mark.parametrize(
@@ -217,12 +233,12 @@ def lose_target_copy(rec: RunRecords) -> None:
         (unknown_sent, "world_sent_unknown", 1),
         (lose_outcome, "missing_outcome", 1),
         (outcome_out_of_range, "range_and_outcome", 1),
-        (orphan_outcome, "outcome_without_sent", 1),
+        (publish_unsent, "bad_outcome", 1),
         (deliver_twice, "unexpected_duplicate", 1),
         (drop_and_deliver, "conflicting_outcomes", 1),
         (deliver_early, "early_delivery", 1),
         (restamp_rx, "rx_mismatch", 1),
-        (restamp_copy, "record_mismatch", 1),
+        (list_unscheduled, "bad_outcome", 1),
         (received_before_sent, "acausal", 1),
         (bad_range_list, "bad_range", 1),
         (tick_twice, "duplicate_tick", 1),
@@ -230,10 +246,10 @@ def lose_target_copy(rec: RunRecords) -> None:
         (lose_target_copy, "target_missing_outcome", 1),
     ],
 )
-def test_each_broken_rule_is_one_unexplained_item(mutate: Callable[[RunRecords], None], kind: str, count: int) -> None:
-    rec = balanced()
-    mutate(rec)
-    report = check(rec)
+def test_each_broken_rule_is_one_unexplained_item(mutate: Callable[[Run], None], kind: str, count: int) -> None:
+    run = balanced()
+    mutate(run)
+    report = check(run.records())
     assert not report.ok
     assert {k: len(v) for k, v in report.unexplained.items()} == {kind: count}, format_report(report)
     assert report.explained == {}
@@ -243,124 +259,161 @@ def test_each_broken_rule_is_one_unexplained_item(mutate: Callable[[RunRecords],
 
 
 def test_the_examples_name_the_message() -> None:
-    rec = balanced()
-    drop_rx(rec)
-    (finding,) = check(rec).unexplained["delivery_not_received"]
+    run = balanced()
+    drop_rx(run)
+    (finding,) = check(run.records()).unexplained["delivery_not_received"]
     assert "1:0 -> 3" in finding.text
     assert finding.record["outcome"] == "delivered" and finding.record["dst"] == 3
+
+
+@pytest.mark.parametrize(("mutate", "problem"), [
+    (publish_unsent, "record 10 (out 'phi' -> 3 at t=0.3): copy 0: no sent record of phi 2:9"),
+    (list_unscheduled, f"record 17 (in_flight 'phi' at t=1.6): copy 0: no copy of phi 3:1 to 2 due {0.503 + D + 0.001!r} "
+                       "was waiting (scheduled, and not yet listed in flight)"),
+    (unnamed_drop, "record 12 (sent 'phi' 3:1): copy 0 to 1: dropped (due null) without a reason (reason None)"),
+])
+def test_a_malformed_world_record_is_reported_with_its_problem(mutate: Callable[[Run], None], problem: str) -> None:
+    run = balanced()
+    mutate(run)
+    report = check(run.records())
+    (finding,) = report.unexplained["bad_outcome"]
+    assert finding.text == f"malformed world record: {problem}"
+    assert finding.record["outcome"] == "malformed" and finding.record["problem"] == problem
+    assert f"    malformed world record: {problem}" in format_report(report).splitlines()
+    # it stands for its copy's outcome: nothing else is missing, and it is no delivery
+    assert report.counts.delivered == 2 and report.delivery.malformed == 1
+
+
+def test_every_malformed_record_is_one_bad_outcome() -> None:
+    run = balanced()
+
+    def garble(world: list[Rec]) -> None:
+        world.insert(3, {"kind": "out", "type": "phi", "dst": [1], "t": 0.0, "src": [], "seq": [], "due": []})
+        world.insert(3, {"kind": "sent", "type": "phi", "src": 2, "seq": "x", "t_sent": 0.0, "t_recv": 0.0,
+                         "range": [], "dst": [], "due": [], "reason": [], "distance": []})
+        world.append({"kind": "in_flight", "type": "phi", "t": 1.6, "dst": [2, 2], "src": [1], "seq": [0], "due": [0.0]})
+
+    run.edits.append(garble)
+    report = check(run.records())
+    assert {k: len(v) for k, v in report.unexplained.items()} == {"bad_outcome": 4}, format_report(report)
+    assert [f.text.split(": ", 2)[1] for f in report.unexplained["bad_outcome"]] == [
+        "record 4 (sent 'phi' 2:'x')", "record 5 (out 'phi' -> [1] at t=0.0)", "record 20 (in_flight 'phi' at t=1.6)",
+        "record 20 (in_flight 'phi' at t=1.6)"]
 
 
 # -- what the end of a run explains: classified, not hidden ---------------------------
 
 
 def test_a_message_sent_after_the_world_stopped_is_classified() -> None:
-    rec = balanced()
-    rec.world[-1]["t"] = 1.05  # the world stopped early, before the agents' last ticks were heard
+    run = balanced()
+    stop_world_at(run, 1.05)  # the world stopped early, before the agents' last ticks were heard
     for src in (1, 2, 3):
-        del rec.world[find(rec.world, kind="sent", src=src, seq=2)]
-    report = check(rec)
+        run.messages.remove(run.msg(src, 2))
+    report = check(run.records())
     assert report.ok, format_report(report)
     assert report.n_explained("sent_after_world_stop") == 3
     assert "classified sent_after_world_stop: 3" in format_report(report)
 
 
 def test_a_lost_message_long_before_the_world_stopped_is_not_excused() -> None:
-    rec = balanced()
-    rec.world[-1]["t"] = 1.05
-    del rec.world[find(rec.world, kind="sent", src=1, seq=1)]  # t = 0.5: 0.55 s before the stop
-    assert check(rec).n_unexplained("sent_not_in_world") == 1
+    run = balanced()
+    stop_world_at(run, 1.05)
+    run.messages.remove(run.msg(1, 1))  # t = 0.5: 0.55 s before the stop
+    assert check(run.records()).n_unexplained("sent_not_in_world") == 1
 
 
 def test_messages_lost_with_the_router_are_classified() -> None:
-    rec = balanced()
-    del rec.world[find(rec.world, kind="sent", src=2, seq=2)]  # the router died with the launcher at t ~ 1.0
-    rec.agents[2][-1]["reason"] = "the launcher is gone"
-    report = check(rec)
+    run = balanced()
+    run.messages.remove(run.msg(2, 2))  # the router died with the launcher at t ~ 1.0
+    run.agents[2][-1]["reason"] = "the launcher is gone"
+    report = check(run.records())
     assert report.ok, format_report(report)
     assert report.n_explained("lost_with_the_router") == 1
-    rec.agents[2][-1]["reason"] = "duration reached"
-    assert check(rec).n_unexplained("sent_not_in_world") == 1
+    run.agents[2][-1]["reason"] = "duration reached"
+    assert check(run.records()).n_unexplained("sent_not_in_world") == 1
 
 
 def test_target_states_lost_with_the_router_are_classified() -> None:
-    rec = balanced()
-    rec.target += [{"kind": "state", "t": 0.95, "seq": 1, "p": [0, 0, 0], "v": [0, 0, 0]},
+    run = balanced()
+    run.target += [{"kind": "state", "t": 0.95, "seq": 1, "p": [0, 0, 0], "v": [0, 0, 0]},
                    {"kind": "event", "t": 1.0, "event": "stop", "reason": "the launcher is gone"}]
-    report = check(rec)
+    report = check(run.records())
     assert report.ok and report.n_explained("lost_with_the_router") == 3  # one per agent
-    rec.target[-1]["reason"] = "duration reached"
-    assert check(rec).n_unexplained("target_missing_outcome") == 3
+    run.target[-1]["reason"] = "duration reached"
+    assert check(run.records()).n_unexplained("target_missing_outcome") == 3
 
 
 def test_a_delivery_as_the_receiver_stopped_is_classified() -> None:
-    rec = balanced()
-    rec.world.insert(-1, delivered(3, 1, 2, 1.002, 1.013, 1.014, 0.01))
-    rec.world[find(rec.world, kind="sent", src=3, seq=2)]["range"] = [2]
-    report = check(rec)
+    run = balanced()
+    run.msg(3, 2).range = [2]
+    run.msg(3, 2).copies.append(delivered(1, 1.013, 1.014, R))
+    report = check(run.records())
     assert report.ok, format_report(report)
     assert report.n_explained("delivered_after_receiver_stop") == 1
     assert report.n_explained() == 1
 
 
 def test_the_slack_decides_what_the_stop_explains() -> None:
-    rec = balanced()
-    drop_rx(rec)  # delivered at 0.0115; agent 3 ticked on until 1.002
-    assert check(rec, slack=0.1).n_unexplained("delivery_not_received") == 1
-    report = check(rec, slack=1.5)
+    run = balanced()
+    drop_rx(run)  # delivered at 0.0115; agent 3 ticked on until 1.002
+    assert check(run.records(), slack=0.1).n_unexplained("delivery_not_received") == 1
+    report = check(run.records(), slack=1.5)
     assert report.ok and report.n_explained("delivered_after_receiver_stop") == 1
 
 
 def test_a_message_past_the_end_of_its_senders_log_is_classified() -> None:
-    rec = balanced()
-    rec.world.insert(-1, sent(2, 3, 1.021, 1.022, [1, 3]))  # agent 2 was killed before logging tick 3
-    report = check(rec)
+    run = balanced()
+    run.messages.append(phi(2, 3, 1.021, 1.022, out_of_range=[1, 3]))  # agent 2 was killed before logging tick 3
+    report = check(run.records())
     assert report.ok and report.n_explained("sent_after_agent_log_end") == 1
 
 
 def test_duplicates_are_flagged_when_the_link_duplicates() -> None:
-    rec = balanced()
-    deliver_twice(rec)
-    rec.duplicate = 0.2
-    report = check(rec)
+    run = balanced()
+    deliver_twice(run)
+    run.duplicate = 0.2
+    report = check(run.records())
     assert report.ok, format_report(report)
     assert report.n_explained("duplicate") == 1
     assert report.counts.duplicates == 1 and report.counts.delivered == 2
+    assert (report.delivery.duplicates, report.delivery.ratio, report.latency.n) == (1, 0.5, 3)
 
 
 def test_a_world_without_a_stop_event_ends_at_its_last_record() -> None:
-    rec = balanced()
-    del rec.world[-1]  # the world was killed: no stop event; its last record is at 1.003
-    for src in (1, 2, 3):
-        del rec.world[find(rec.world, kind="sent", src=src, seq=2)]
-    rec.world.insert(-1, sent(3, 2, 1.002, 1.003, [1, 2]))
-    report = check(rec)
+    run = balanced()
+    del run.events[-1]  # the world was killed: no stop event, no copies listed in flight; its last record is at 1.003
+    run.t_end = None
+    run.fate(3, 1, 2).out = 0.513  # published before it was killed, and received
+    run.agents[2][2]["rx"] = [[3, 1, 0.502, 0.514]]
+    for src in (1, 2):
+        run.messages.remove(run.msg(src, 2))
+    report = check(run.records())
     assert report.world_stop is None
     assert report.ok, format_report(report)
     assert report.n_explained("sent_after_world_stop") == 2
 
 
-def dense_run(gap: bool) -> RunRecords:
+def dense_run(gap: bool) -> Run:
     """Two agents at 50 Hz for 1.2 s; agent 1 is killed at 0.2 s and restarted at 1.0 s
     (``gap``), or runs throughout.  Agent 2's tick 25 reaches agent 1 at 0.505 s,
     and the world heard agent 1's tick 11, which the killed process never logged."""
     ks1 = [*range(11), *range(50, 61)] if gap else list(range(61))
     agents = {1: [tick(k, 0.02 * k) for k in ks1], 2: [tick(k, 0.02 * k) for k in range(61)]}
-    world: list[Rec] = []
+    messages: list[Message] = []
     for i, ks in ((1, ks1), (2, range(61))):
-        world += [sent(i, k, 0.02 * k, 0.02 * k + 0.001, [3 - i]) for k in ks]
-    world[world.index(sent(2, 25, 0.5, 0.501, [1]))]["range"] = []
-    world.append(delivered(2, 1, 25, 0.5, 0.501, 0.505, 0.0))
+        messages += [phi(i, k, 0.02 * k, 0.02 * k + 0.001, out_of_range=[3 - i]) for k in ks]
+    (m,) = [m for m in messages if (m.src, m.seq) == (2, 25)]
+    m.range, m.copies = [], [delivered(1, 0.501, 0.505)]
     if gap:
-        world.append(sent(1, 11, 0.22, 0.221, [2]))
+        messages.append(phi(1, 11, 0.22, 0.221, out_of_range=[2]))
     else:
         agents[1][26]["rx"] = [[2, 25, 0.5, 0.506]]
-    world.append({"kind": "event", "t": 1.8, "event": "stop"})
-    return RunRecords(n=2, agents=agents, world=world)
+    return Run(agents, messages, [(1.8, {"kind": "event", "t": 1.8, "event": "stop"})], 1.8, n=2)
 
 
 def test_a_receiver_that_was_down_explains_what_it_missed() -> None:
-    assert check(dense_run(gap=False)).ok
-    report = check(dense_run(gap=True))
+    assert check(dense_run(gap=False).records()).ok
+    report = check(dense_run(gap=True).records())
     assert report.ok, format_report(report)
     assert report.n_explained("delivered_while_receiver_down") == 1
     assert report.n_explained("sent_after_agent_log_end") == 1
@@ -368,25 +421,79 @@ def test_a_receiver_that_was_down_explains_what_it_missed() -> None:
 
 
 def test_a_receiver_that_ticked_on_does_not_explain_a_missed_delivery() -> None:
-    rec = dense_run(gap=False)
-    rec.agents[1][26]["rx"] = []
-    assert {k: len(v) for k, v in check(rec).unexplained.items()} == {"delivery_not_received": 1}
+    run = dense_run(gap=False)
+    run.agents[1][26]["rx"] = []
+    assert {k: len(v) for k, v in check(run.records()).unexplained.items()} == {"delivery_not_received": 1}
 
 
 def test_a_skewed_clock_is_trusted_only_to_within_its_offset() -> None:
-    rec = balanced()
-    received_before_sent(rec)  # 1 ms "before" it was sent, on agent 3's clock
-    rec.agents[3].insert(0, {"kind": "event", "t": -0.1, "event": "fault_applied",
+    run = balanced()
+    received_before_sent(run)  # 1 ms "before" it was sent, on agent 3's clock
+    run.agents[3].insert(0, {"kind": "event", "t": -0.1, "event": "fault_applied",
                              "fault": {"kind": "skew", "offset": -0.005, "agent": 3}})
-    assert check(rec).ok
+    assert check(run.records()).ok
 
 
 def test_a_duplicate_fault_allows_second_copies() -> None:
-    rec = balanced()
-    deliver_twice(rec)
-    rec.world.insert(1, {"kind": "event", "t": 0.0, "event": "fault_applied", "fault": {"kind": "duplicate", "p": 0.5}})
-    report = check(rec)
+    run = balanced()
+    deliver_twice(run)
+    run.events.append((0.0, {"kind": "event", "t": 0.0, "event": "fault_applied", "fault": {"kind": "duplicate", "p": 0.5}}))
+    report = check(run.records())
     assert report.ok and report.n_explained("duplicate") == 1
+
+
+# -- a run recorded per copy, before the columnar log ------------------------------------
+
+
+def legacy_world() -> list[Rec]:
+    """The balanced run's world log as the world wrote it before the columnar format: a ``msg`` record per copy
+    (and no sent records of target states)."""
+    def sent(src: int, seq: int, t_sent: float, t_recv: float, out: list[int]) -> Rec:
+        return {"kind": "sent", "type": "phi", "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
+                "range": out}
+
+    def copy_of(src: Any, dst: int, seq: int, t_sent: float, outcome: str, **kw: Any) -> Rec:
+        return {"kind": "msg", "type": "target" if src == "target" else "phi", "src": src, "dst": dst, "seq": seq,
+                "t_sent": t_sent, "outcome": outcome, **kw}
+
+    def got(src: Any, dst: int, seq: int, t_sent: float, due: float, t_out: float, delay: float) -> Rec:
+        return copy_of(src, dst, seq, t_sent, "delivered", delay=delay, distance=R, t_delivered=t_out,
+                       latency=t_out - t_sent, overhead=t_out - due)
+
+    return [
+        {"kind": "event", "t": -0.5, "event": "start"},
+        *(got("target", j, 0, -0.2, -0.199, -0.199, 0.0) for j in (1, 2, 3)),
+        sent(1, 0, 0.0, 0.001, []),
+        copy_of(1, 2, 0, 0.0, "dropped", reason="loss", distance=R),
+        sent(2, 0, 0.001, 0.002, [3]),
+        got(1, 3, 0, 0.0, 0.011, 0.0115, D),
+        got(2, 1, 0, 0.001, 0.012, 0.0122, D),
+        sent(1, 1, 0.5, 0.501, [2, 3]),
+        sent(2, 1, 0.501, 0.502, [1, 3]),
+        sent(3, 1, 0.502, 0.503, []),
+        copy_of(3, 1, 1, 0.502, "dropped", reason="burst", distance=R),
+        sent(1, 2, 1.0, 1.001, [2, 3]),
+        sent(2, 2, 1.001, 1.002, [1, 3]),
+        sent(3, 2, 1.002, 1.003, [1, 2]),
+        copy_of(3, 2, 1, 0.502, "in_flight", delay=D, distance=R),
+        {"kind": "event", "t": 1.6, "event": "stop"},
+    ]
+
+
+def test_a_run_recorded_per_copy_balances_as_the_columnar_one() -> None:
+    columnar = balanced().records()
+    legacy = RunRecords(n=3, agents=columnar.agents, world=legacy_world(), target=columnar.target)
+    report, new = check(legacy), check(columnar)
+    assert report.ok, format_report(report)
+    assert report.counts == new.counts and report.delivery == new.delivery
+    assert format_report(report) == format_report(new)
+
+
+def test_a_copy_recorded_per_copy_with_another_stamp_is_a_record_mismatch() -> None:
+    """Only a run recorded per copy can say a copy's t_sent apart from its sent record's."""
+    rec = RunRecords(n=3, agents=balanced().agents, world=legacy_world(), target=balanced().target)
+    next(r for r in rec.world if r.get("kind") == "msg" and (r["src"], r["dst"]) == (1, 3))["t_sent"] = 0.001
+    assert {k: len(v) for k, v in check(rec).unexplained.items()} == {"record_mismatch": 1}
 
 
 def test_every_kind_is_documented() -> None:
@@ -423,7 +530,7 @@ _TICK_FIELDS: Rec = {
 
 
 def test_check_run_reads_wait_and_sent_records_from_the_run_directory(tmp_path: Path) -> None:
-    rec = balanced()
+    rec = balanced().records()
     path = write_run(rec, tmp_path / "run")
     data = load_run(path)
     assert len(data.agents[3].t) == 2  # load_run keeps ticks only: the wait record is read again
@@ -434,10 +541,30 @@ def test_check_run_reads_wait_and_sent_records_from_the_run_directory(tmp_path: 
     assert gathered.n == 3 and gathered.duplicate == 0.0 and len(gathered.agents[3]) == 4
 
 
+@pytest.mark.parametrize("mutate", [None, deliver_twice, drop_and_deliver, publish_unsent])
+def test_swarm_check_and_swarm_analyze_report_one_delivery_ratio_and_latency(
+        tmp_path: Path, mutate: Callable[[Run], None] | None) -> None:
+    from swarm.analysis import metrics
+
+    run = balanced()
+    if mutate is not None:
+        mutate(run)
+    data = load_run(write_run(run.records(), tmp_path / "run"))
+    report = check_run(data)
+    m = metrics.run_metrics(data)
+    phi_stats = m["network"]["by_type"]["phi"]
+    assert m["summary"]["delivery_ratio"] == report.delivery.ratio == phi_stats["delivery_ratio"]
+    assert (m["summary"]["latency_p50"], m["summary"]["latency_p99"]) == (report.latency.p50, report.latency.p99)
+    assert (phi_stats["latency_mean"], phi_stats["latency_max"]) == (report.latency.mean, report.latency.max)
+    assert (phi_stats["delivered"], phi_stats["duplicates"], phi_stats["in_flight"], phi_stats["dropped"]) == (
+        report.counts.delivered, report.counts.duplicates, report.counts.in_flight, report.counts.dropped_total)
+    assert f"delivery ratio {report.delivery.ratio:.4f}" in format_report(report)
+
+
 def test_check_run_finds_a_phantom_in_a_run_directory(tmp_path: Path) -> None:
-    rec = copy.deepcopy(balanced())
-    phantom_rx(rec)
-    report = check_run(load_run(write_run(rec, tmp_path / "run")))
+    run = copy.deepcopy(balanced())
+    phantom_rx(run)
+    report = check_run(load_run(write_run(run.records(), tmp_path / "run")))
     assert {k: len(v) for k, v in report.unexplained.items()} == {"phantom_rx": 1}
 
 
@@ -476,15 +603,15 @@ def test_a_lossy_emulated_run_balances(lossy_run: Path) -> None:
 def test_a_copy_taken_in_while_draining_after_the_last_tick_is_received() -> None:
     """A world behind at the end relays the last ticks late: agent 3 takes 1:0 in after its last
     tick, in its ``drain`` record. That balances; without the record it is not received."""
-    rec = balanced()
-    rx = rec.agents[3][1]["rx"]
-    rec.agents[3][1]["rx"] = []
-    rec.agents[3].insert(3, {"kind": "drain", "t": 1.2, "rx": rx})
-    report = check(rec)
+    run = balanced()
+    rx = run.agents[3][1]["rx"]
+    run.agents[3][1]["rx"] = []
+    run.agents[3].insert(3, {"kind": "drain", "t": 1.2, "rx": rx})
+    report = check(run.records())
     assert report.ok, format_report(report)
     assert report.counts.received == 2 and report.counts.ticks == 8
-    del rec.agents[3][3]
-    assert {k: len(v) for k, v in check(rec).unexplained.items()} == {"delivery_not_received": 1}
+    del run.agents[3][3]
+    assert {k: len(v) for k, v in check(run.records()).unexplained.items()} == {"delivery_not_received": 1}
 
 
 def test_from_dir_reads_the_drain_records(tmp_path) -> None:

@@ -2,11 +2,14 @@
 
 A small simulated network writes exactly the records a real emulated run
 writes (see the README, "The run directory"): agents tick on a 50 Hz grid and
-publish phi (``wait`` ticks publish nothing), the world logs a ``sent`` record
-per message it heard and decides each in-range copy (delivered after a sampled
-delay, dropped with a reason, or still in flight when it stopped), receivers
-list what they got in the ``rx`` of their next tick, and the target publishes
-states that the world relays to every agent.  The simulation keeps its own
+publish phi (``wait`` ticks publish nothing), the world decides each in-range
+copy of each message it heard (delivered after a sampled delay, dropped with a
+reason, or still in flight when it stopped) and writes its log in the columnar
+form of :mod:`swarm.worldlog` (a ``sent`` record per message with the fate of
+each copy, ``out`` records per publication, ``in_flight`` records at the end;
+through :mod:`worldlog_writer`), receivers list what they got in the ``rx``
+of their next tick, and the target publishes states that the world relays to
+every agent.  The simulation keeps its own
 books while it writes: which message, copy and state went where, and why each
 record that cannot balance is missing (the world stopped, the router died with
 the launcher, the receiver was down, ...).
@@ -22,7 +25,13 @@ an agent's clock.
 
 Hypothesis draws the run plans.  A balanced run must pass with exactly the
 simulation's counts and classifications; a single planted inconsistency must
-be reported as exactly that one kind of unexplained item, nothing else.
+be reported as exactly that one kind of unexplained item, nothing else.  The
+plants break the columnar log as a faulty world could: a copy's send time
+cannot disagree with its message's any more (it is written once), nor a drop
+exist without its sent record, so those two are planted as what the format
+can have instead: a publication of a copy that was never scheduled (a due
+that no copy of its message has), and a copy of a message never logged as
+sent; both are malformed records.
 
 Then the edges the generator's jittered times never hit exactly: hand-made
 runs on a grid of binary-exact times put a record exactly on each boundary the
@@ -48,6 +57,9 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
+
+from worldlog_writer import Fate, Message, delivered, dropped, entries, in_flight, phi, remove_entry, target, unrecorded
+from worldlog_writer import write as write_log
 
 from swarm import cli, rundir
 from swarm.accounting import (
@@ -170,8 +182,9 @@ class Copy:
     src: int
     dst: int
     seq: int
-    record: Rec  # the world's delivered record
+    record: Rec  # the delivered record of the per-copy view
     second: bool  # the duplicate of another delivered copy
+    fate: Fate  # its entry in the message's sent record, and when it went out
     entry: list[float] | None = None  # the receiver's rx entry, if it got the copy
     tick: Rec | None = None  # the tick record whose rx lists it
 
@@ -188,15 +201,15 @@ class Truth:
     world_end: float
     orphaned: dict[int | str, float]  # stop times of processes that lost the launcher
     steady: dict[int, list[tuple[float, float]]]  # true times within which each agent ticked throughout
-    sent: dict[tuple[int, int], Rec]  # the world's sent records
+    sent: dict[tuple[int, int], Rec]  # the world's sent records (of phi), in its log
     ticks: dict[tuple[int, int], Rec]  # logged tick records that sent phi
     copies: list[Copy]
-    drops: list[Rec]  # phi copies dropped
+    drops: list[Rec]  # phi copies dropped (their records in the per-copy view)
     lat: list[float]  # world-side latency of every delivered copy
     delays: list[float]
     dup_ok: bool
     states: list[Rec] = field(default_factory=list)
-    target_delivered: list[Rec] = field(default_factory=list)
+    target_delivered: list[tuple[Rec, Fate]] = field(default_factory=list)  # first copies, and their entries
 
 
 def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
@@ -299,7 +312,8 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
     def within(window: tuple[int, int] | None, t: float) -> bool:
         return window is not None and window[0] * DT <= t < window[1] * DT
 
-    world: list[tuple[float, Rec]] = [(-0.5, {"kind": "event", "t": -0.5, "event": "start"})]
+    world: list[tuple[float, Rec]] = [(-0.5, {"kind": "event", "t": -0.5, "event": "start"})]  # events
+    messages: list[Message] = []
     if plan.duplicate == "fault":
         world.append((0.0, {"kind": "event", "t": 0.0, "event": "fault_applied", "id": "f1",
                             "fault": {"kind": "duplicate", "p": 0.3}}))
@@ -328,13 +342,12 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
         return "delivered_while_receiver_down"
 
     # -- phi: the world hears, decides each copy, receivers list what they got --
-    sent: dict[tuple[int, int], Rec] = {}
     ticks: dict[tuple[int, int], Rec] = {}
     copies: list[Copy] = []
     drops: list[Rec] = []
     links: dict[tuple[int, int], Counter[str]] = {}
-    dropped: Counter[str] = Counter()
-    in_range = out_of_range = delivered = duplicates = in_flight = received = 0
+    dropped_by: Counter[str] = Counter()
+    in_range = out_of_range = delivered_n = duplicates = in_flight_n = received = 0
     lat: list[float] = []
     delays: list[float] = []
     for i, k, t, logged in sorted(published, key=lambda p: (p[2], p[0])):
@@ -351,38 +364,46 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
             explained["sent_after_agent_log_end"] += 1
         peers = [j for j in ids if j != i]
         out = [j for j in peers if rng.random() < plan.out_p]
-        s = {"kind": "sent", "type": "phi", "src": i, "seq": k, "t_sent": t_sent, "t_recv": t_recv, "range": out}
-        sent[(i, k)] = s
-        world.append((t_recv, s))
+        m = phi(i, k, t_sent, t_recv, out_of_range=out)
+        messages.append(m)
         out_of_range += len(out)
         for j in peers:
             if j in out:
                 continue
             base = {"kind": "msg", "type": "phi", "src": i, "dst": j, "seq": k, "t_sent": t_sent}
-            if t_recv > relay_end:
+            if t_recv > relay_end:  # heard as the world stopped: scheduled, never published nor listed
                 explained["unrecorded_after_world_stop"] += 1
+                m.copies.append(unrecorded(j, t_recv + 0.01, 0.4))
                 continue
             if within(plan.partition, t_recv) and group(i) != group(j):
                 outcomes = [{**base, "outcome": "dropped", "reason": "partition", "distance": 0.4}]
+                m.copies.append(dropped(j, "partition", 0.4))
             elif rng.random() < plan.drop_p:
-                outcomes = [{**base, "outcome": "dropped", "reason": str(rng.choice(DROP_REASONS)), "distance": 0.4}]
+                reason = str(rng.choice(DROP_REASONS))
+                outcomes = [{**base, "outcome": "dropped", "reason": reason, "distance": 0.4}]
+                m.copies.append(dropped(j, reason, 0.4))
             else:
                 delay = float(rng.choice([0.0, 0.01, 0.03]))
+                due = t_recv + delay
                 outcomes = []
-                t_del = t_recv + delay + float(rng.uniform(0.0, 0.002))
+                t_del = due + float(rng.uniform(0.0, 0.002))
                 for n_copy in range(2 if dup_on and rng.random() < 0.3 else 1):
                     if n_copy:
                         t_del += float(rng.uniform(0.0005, 0.003))
                     if t_del > relay_end:
                         if world_stop is not None:
                             outcomes.append({**base, "outcome": "in_flight", "delay": delay, "distance": 0.4})
-                        elif not n_copy:
-                            explained["unrecorded_after_world_stop"] += 1
+                            m.copies.append(in_flight(j, due, 0.4))
+                        else:  # the world was killed first
+                            m.copies.append(unrecorded(j, due, 0.4))
+                            if not n_copy:
+                                explained["unrecorded_after_world_stop"] += 1
                         break
                     outcomes.append({
                         **base, "outcome": "delivered", "delay": delay, "distance": 0.4, "t_delivered": t_del,
-                        "latency": t_del - t_sent, "overhead": t_del - t_recv - delay,
+                        "latency": t_del - t_sent, "overhead": t_del - due,
                     })
+                    m.copies.append(delivered(j, due, t_del, 0.4))
             if not outcomes:
                 continue
             in_range += 1
@@ -390,20 +411,20 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
             link = links.setdefault((i, j), Counter())
             link[first] += 1
             if first == "dropped":
-                dropped[outcomes[0]["reason"]] += 1
+                dropped_by[outcomes[0]["reason"]] += 1
                 drops.append(outcomes[0])
-            in_flight += first == "in_flight"
-            for n_copy, r in enumerate(outcomes):
+            in_flight_n += first == "in_flight"
+            fates = [c for c in m.copies if c.dst == j]
+            for n_copy, (r, fate) in enumerate(zip(outcomes, fates)):
                 if n_copy:
                     explained["duplicate"] += 1
-                world.append((r.get("t_delivered", relay_end if r["outcome"] == "in_flight" else t_recv), r))
                 if r["outcome"] != "delivered":
                     continue
-                delivered += not n_copy
+                delivered_n += not n_copy
                 duplicates += bool(n_copy)
                 lat.append(r["t_delivered"] - t_sent)
                 delays.append(r["delay"])
-                c = Copy(i, j, k, r, bool(n_copy))
+                c = Copy(i, j, k, r, bool(n_copy), fate)
                 got = receive(j, r["t_delivered"])
                 if isinstance(got, str):
                     explained[got] += 1
@@ -415,73 +436,82 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
                 copies.append(c)
 
     # -- the target's states, relayed to every agent ------------------------------
-    target: list[Rec] = [{"kind": "event", "t": -0.5, "event": "start"}]
+    target_log: list[Rec] = [{"kind": "event", "t": -0.5, "event": "start"}]
     t_end = end_t + 0.012 if plan.ending == "launcher" else plan.ticks * DT
     if plan.target_killed:
         t_end = min(t_end, plan.end_at * DT * 0.75)
     states: list[Rec] = []
     t_counts: Counter[str] = Counter()
-    target_delivered: list[Rec] = []
+    target_delivered: list[tuple[Rec, Fate]] = []
     for seq in range(int((t_end + 0.05) / 0.1) + 1):
         t = -0.05 + 0.1 * seq
         if t > t_end:
             break
         st_rec = {"kind": "state", "t": t, "seq": seq, "p": [0.0, 0.0, 0.0], "v": [0.0, 0.0, 0.0]}
-        target.append(st_rec)
+        target_log.append(st_rec)
         states.append(st_rec)
         t_recv = t + 0.001
         if t >= router_death or t_recv > relay_end:
             explained["lost_with_the_router" if t >= router_death else "target_after_world_stop"] += n
             continue
+        m = target(seq, t, t_recv)
+        messages.append(m)
         for j in ids:
             base = {"kind": "msg", "type": "target", "src": "target", "dst": j, "seq": seq, "t_sent": t}
             if within(plan.blackout, t_recv):
                 outcomes = [{**base, "outcome": "dropped", "reason": "blackout", "distance": 1.0}]
+                m.copies.append(dropped(j, "blackout", 1.0))
             elif rng.random() < plan.drop_p:
                 outcomes = [{**base, "outcome": "dropped", "reason": "loss", "distance": 1.0}]
+                m.copies.append(dropped(j, "loss", 1.0))
             else:
                 delay = float(rng.choice([0.0, 0.01]))
                 t_del = t_recv + delay
                 outcomes = []
                 for _ in range(2 if dup_on and rng.random() < 0.3 else 1):
+                    due = t_del  # each copy its own due (the duplicate's a little later), out 0.5 ms after it
                     t_del += 0.0005
                     if t_del > relay_end:
                         if world_stop is not None:
                             outcomes.append({**base, "outcome": "in_flight", "delay": delay, "distance": 1.0})
-                        elif not outcomes:
-                            explained["target_after_world_stop"] += 1
+                            m.copies.append(in_flight(j, due, 1.0))
+                        else:
+                            m.copies.append(unrecorded(j, due, 1.0))
+                            if not outcomes:
+                                explained["target_after_world_stop"] += 1
                         break
                     outcomes.append({**base, "outcome": "delivered", "delay": delay, "distance": 1.0,
                                      "t_delivered": t_del, "latency": t_del - t, "overhead": 0.0005})
+                    m.copies.append(delivered(j, due, t_del, 1.0))
             if not outcomes:
                 continue
             t_counts[outcomes[0]["outcome"]] += 1
             if outcomes[0]["outcome"] == "delivered":
-                target_delivered.append(outcomes[0])
-            for r in outcomes:
-                world.append((r.get("t_delivered", relay_end if r["outcome"] == "in_flight" else t_recv), r))
+                target_delivered.append((outcomes[0], next(c for c in m.copies if c.dst == j)))
     if plan.target_killed:
         pass  # SIGKILL: no stop event
     elif plan.ending == "launcher":
         t_stop = end_t + 0.012
-        target.append({"kind": "event", "t": t_stop, "event": "stop", "reason": GONE})
+        target_log.append({"kind": "event", "t": t_stop, "event": "stop", "reason": GONE})
         orphaned["target"] = t_stop
     else:
-        target.append({"kind": "event", "t": t_end, "event": "stop", "reason": "duration reached"})
+        target_log.append({"kind": "event", "t": t_end, "event": "stop", "reason": "duration reached"})
 
     if world_stop is not None:
         reason = GONE if plan.ending == "launcher" else "duration reached"
         world.append((world_stop, {"kind": "event", "t": world_stop, "event": "stop", "reason": reason}))
     world = [w for w in world if world_stop is not None or w[0] <= relay_end]
-    world_log = [r for _, r in sorted(world, key=lambda w: w[0])]
-    times = [float(r[key]) for r in world_log for key in ("t", "t_recv", "t_delivered") if key in r]
+    world_log = write_log(messages, world, relay_end if world_stop is not None else None).records
+    sent = {(r["src"], r["seq"]): r for r in world_log if r.get("kind") == "sent" and r["type"] == "phi"}
+    times = [float(r[key]) for r in world_log for key in ("t", "t_recv") if key in r]
     world_end = world_stop if world_stop is not None else max(times)
 
     counts = Counts(
         ticks=ticks_n, waits=waits, skipped_ticks=skipped, sent=len(sent), in_range=in_range,
-        out_of_range=out_of_range, delivered=delivered, duplicates=duplicates, dropped=dict(sorted(dropped.items())),
-        in_flight=in_flight, received=received, target_states=len(states), target_delivered=t_counts["delivered"],
-        target_dropped=t_counts["dropped"], target_in_flight=t_counts["in_flight"],
+        out_of_range=out_of_range, delivered=delivered_n, duplicates=duplicates,
+        dropped=dict(sorted(dropped_by.items())), in_flight=in_flight_n, received=received, target_states=len(states),
+        target_delivered=t_counts["delivered"], target_dropped=t_counts["dropped"],
+        target_in_flight=t_counts["in_flight"],
     )
     truth = Truth(
         plan=plan, counts=counts, explained=+explained,
@@ -491,7 +521,7 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
         target_delivered=target_delivered,
     )
     rec = RunRecords(n=n, duplicate=0.3 if plan.duplicate == "scenario" else 0.0, agents=agents, world=world_log,
-                     target=target)
+                     target=target_log)
     return rec, truth
 
 
@@ -663,6 +693,34 @@ def remove(records: list[Rec], record: Rec) -> None:
     del records[idx]
 
 
+def out_entry(rec: RunRecords, c: Copy) -> tuple[Rec, int]:
+    """The entry of the out record that published copy ``c``."""
+    [found] = entries(rec.world, "out", type="phi", src=c.src, seq=c.seq, dst=c.dst, t=c.fate.out)
+    return found
+
+
+def drop_entry(truth: Truth, d: Rec) -> tuple[Rec, int]:
+    """The sent record that dropped copy ``d``, and the index of its entry."""
+    s = truth.sent[(d["src"], d["seq"])]
+    [k] = [k for k, j in enumerate(s["dst"]) if j == d["dst"] and s["due"][k] is None]
+    return s, k
+
+
+def schedule(s: Rec, dst: int, due: float | None, reason: str | None = None) -> None:
+    """One more entry in a sent record: a copy to ``dst`` scheduled for ``due``, or dropped for ``reason``."""
+    for column, value in (("dst", dst), ("due", due), ("reason", reason), ("distance", 0.4)):
+        s[column].append(value)
+
+
+def publication(typ: str, src: Any, seq: int, dst: int, due: float, t: float) -> Rec:
+    return {"kind": "out", "type": typ, "dst": dst, "t": t, "src": [src], "seq": [seq], "due": [due]}
+
+
+def again(s: Rec) -> Rec:
+    """A sent record logged a second time (its copies logged with the first)."""
+    return {**s, "dst": [], "due": [], "reason": [], "distance": []}
+
+
 def plant_delivery_not_received(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
     """The receiver never lists a copy the world delivered while it ticked on."""
     c = pick(data, received_copies(truth))
@@ -694,7 +752,9 @@ def plant_sent_missing(rec: RunRecords, truth: Truth, data: st.DataObject) -> No
     keys = [key for key, r in truth.ticks.items() if key in truth.sent and key not in delivered
             and heard_steadily(truth, key[0], true_time(truth, key[0], r["t"]))]
     i, k = pick(data, sorted(keys))
-    rec.world = [r for r in rec.world if not (r.get("type") == "phi" and r.get("src") == i and r.get("seq") == k)]
+    remove(rec.world, truth.sent[(i, k)])
+    for r, n in reversed(entries(rec.world, "in_flight", type="phi", src=i, seq=k)):
+        remove_entry(rec.world, r, n)
 
 
 def plant_tick_missing(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -717,13 +777,14 @@ def plant_tick_missing(rec: RunRecords, truth: Truth, data: st.DataObject) -> No
 def plant_unknown_sender(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
     """The world logs a message from an agent that does not exist (every real agent out of its range)."""
     rec.world.insert(1, {"kind": "sent", "type": "phi", "src": rec.n + 1, "seq": 3, "t_sent": 0.06, "t_recv": 0.061,
-                         "range": list(range(1, rec.n + 1))})
+                         "range": list(range(1, rec.n + 1)), "dst": [], "due": [], "reason": [], "distance": []})
 
 
 def plant_sent_twice(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """The world logs a message twice, the second time at once or at the end of its log."""
+    """The world logs a message twice, the second time at once or at the end of its log (with no copies:
+    those are in the first)."""
     s = pick(data, list(truth.sent.values()))
-    rec.world.insert(pick(data, [rec.world.index(s) + 1, len(rec.world)]), dict(s))
+    rec.world.insert(pick(data, [rec.world.index(s) + 1, len(rec.world)]), again(s))
 
 
 def plant_tick_twice(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -739,25 +800,19 @@ def plant_bad_range(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
     s["range"] = [*s["range"], pick(data, [s["src"], rec.n + 1])]
 
 
-def outcome_records(rec: RunRecords, truth: Truth, steady: bool = True) -> list[Rec]:
-    """The world's phi outcome records, of messages heard far from any stop."""
-    return [r for r in rec.world if r.get("kind") == "msg" and r["type"] == "phi"
-            and (not steady or heard_steadily(truth, r["src"], true_time(truth, r["src"], r["t_sent"])))]
-
-
 def plant_missing_outcome(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """A dropped copy's record is lost (and the copy was dropped the first time)."""
+    """A dropped copy's entry is missing from its sent record (and the copy was dropped the first time)."""
     d = pick(data, [d for d in truth.drops if heard_steadily(truth, d["src"], true_time(truth, d["src"], d["t_sent"]))])
-    remove(rec.world, d)
+    remove_entry(rec.world, *drop_entry(truth, d))
 
 
 def plant_delivered_record_missing(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """The world loses the record of a delivered copy (and the receiver's listing is gone too)."""
+    """The world loses the publication of a delivered copy (and the receiver's listing is gone too)."""
     candidates = [c for c in received_copies(truth)
                   if heard_steadily(truth, c.src, true_time(truth, c.src, c.record["t_sent"]))]
     c = pick(data, candidates)
     assert c.tick is not None
-    remove(rec.world, c.record)
+    remove_entry(rec.world, *out_entry(rec, c))
     c.tick["rx"] = [e for e in c.tick["rx"] if e is not c.entry]
 
 
@@ -767,17 +822,27 @@ def plant_range_and_outcome(rec: RunRecords, truth: Truth, data: st.DataObject) 
     truth.sent[(d["src"], d["seq"])]["range"].append(d["dst"])
 
 
-def plant_outcome_without_sent(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
+def plant_copy_of_no_message(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
+    """The world publishes, or lists in flight, a copy of a message it never logged as sent (the outcome
+    without a sent record that a columnar log can have: a drop is always in its sent record)."""
     src = pick(data, list(range(1, rec.n + 1)))
-    rec.world.insert(2, {"kind": "msg", "type": "phi", "src": src, "dst": src % rec.n + 1, "seq": 10_000,
-                         "t_sent": 0.1, "outcome": "dropped", "reason": "loss", "distance": 0.3})
+    dst = src % rec.n + 1
+    if pick(data, ["out", "in_flight"]) == "out":
+        rec.world.insert(2, publication("phi", src, 10_000, dst, 0.1, 0.1))
+        return
+    flying = [r for r in rec.world if r.get("kind") == "in_flight" and r["type"] == "phi"]
+    if not flying:
+        flying = [{"kind": "in_flight", "type": "phi", "t": truth.world_end, "dst": [], "src": [], "seq": [],
+                   "due": []}]
+        rec.world.append(flying[0])
+    for column, value in (("dst", dst), ("src", src), ("seq", 10_000), ("due", 0.1)):
+        flying[0][column].append(value)
 
 
 def plant_conflicting_outcomes(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """A delivered copy is also logged as dropped."""
+    """A delivered copy is also logged as dropped (its sent record drops a copy to the same peer)."""
     c = pick(data, [c for c in truth.copies if not c.second])
-    idx = next(n for n, r in enumerate(rec.world) if r is c.record)
-    rec.world.insert(idx + 1, {**c.record, "outcome": "dropped", "reason": "loss"})
+    schedule(truth.sent[(c.src, c.seq)], c.dst, None, "loss")
 
 
 def plant_third_copy(rec: RunRecords, truth: Truth, data: st.DataObject) -> Counter[str]:
@@ -786,9 +851,12 @@ def plant_third_copy(rec: RunRecords, truth: Truth, data: st.DataObject) -> Coun
     firsts = [c for c in truth.copies if not c.second and c.entry is not None and (c.src, c.dst, c.seq) in seconds]
     first = pick(data, firsts)
     second = seconds[(first.src, first.dst, first.seq)]
-    assert second.tick is not None and second.entry is not None
-    idx = next(n for n, r in enumerate(rec.world) if r is second.record)
-    rec.world.insert(idx + 1, {**second.record, "t_delivered": second.record["t_delivered"] + 1e-4})
+    assert second.tick is not None and second.entry is not None and second.fate.due is not None
+    assert second.fate.out is not None
+    schedule(truth.sent[(first.src, first.seq)], first.dst, second.fate.due)
+    r, _ = out_entry(rec, second)
+    rec.world.insert(rec.world.index(r) + 1, publication("phi", first.src, first.seq, first.dst, second.fate.due,
+                                                          second.fate.out + 1e-4))
     second.tick["rx"].append(list(second.entry))
     return Counter(duplicate=1)  # the third copy is still a duplicate, besides the conflict
 
@@ -798,24 +866,25 @@ def plant_unexpected_duplicate(rec: RunRecords, truth: Truth, data: st.DataObjec
     if truth.dup_ok:
         raise NotHere
     c = pick(data, [c for c in truth.copies if c.entry is not None])
-    assert c.tick is not None and c.entry is not None
-    idx = next(n for n, r in enumerate(rec.world) if r is c.record)
-    rec.world.insert(idx + 1, {**c.record, "t_delivered": c.record["t_delivered"] + 1e-4})
+    assert c.tick is not None and c.entry is not None and c.fate.due is not None and c.fate.out is not None
+    schedule(truth.sent[(c.src, c.seq)], c.dst, c.fate.due)
+    r, _ = out_entry(rec, c)
+    rec.world.insert(rec.world.index(r) + 1, publication("phi", c.src, c.seq, c.dst, c.fate.due, c.fate.out + 1e-4))
     c.tick["rx"].append(list(c.entry))
 
 
 def plant_no_reason(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """A drop without a reason, or a copy with an outcome no world writes."""
-    d = pick(data, truth.drops)
-    how = pick(data, ["none", "empty", "missing", "unknown outcome"])
+    """A drop without a reason, or a copy both dropped and scheduled."""
+    s, k = drop_entry(truth, pick(data, truth.drops))
+    how = pick(data, ["none", "empty", "not a string", "also scheduled"])
     if how == "none":
-        d["reason"] = None
+        s["reason"][k] = None
     elif how == "empty":
-        d["reason"] = ""
-    elif how == "missing":
-        del d["reason"]
+        s["reason"][k] = ""
+    elif how == "not a string":
+        s["reason"][k] = 7
     else:
-        d["outcome"] = "lost"
+        s["due"][k] = s["t_recv"] + 0.01
 
 
 def plant_early_delivery(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -824,7 +893,12 @@ def plant_early_delivery(rec: RunRecords, truth: Truth, data: st.DataObject) -> 
     c = pick(data, [c for c in truth.copies if c.record["delay"] > 0 and c.entry is not None
                     and (c.src, c.dst, c.seq) not in dup])
     s = truth.sent[(c.src, c.seq)]
-    c.record["t_delivered"] = s["t_recv"] + c.record["delay"] / 2
+    assert c.fate.due is not None
+    r, k = out_entry(rec, c)
+    idx = next(n for n, x in enumerate(rec.world) if x is r)
+    remove_entry(rec.world, r, k)  # and published on its own, early
+    at = idx + 1 if any(x is r for x in rec.world) else idx
+    rec.world.insert(at, publication("phi", c.src, c.seq, c.dst, c.fate.due, s["t_recv"] + c.record["delay"] / 2))
 
 
 def plant_rx_restamped(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -834,16 +908,14 @@ def plant_rx_restamped(rec: RunRecords, truth: Truth, data: st.DataObject) -> No
     c.entry[2] -= pick(data, [0.0005, 0.003])
 
 
-def plant_record_restamped(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """An outcome record carries a send time other than its sent record's (or none)."""
-    r = pick(data, outcome_records(rec, truth, steady=False))
-    how = pick(data, ["shift", "none", "missing"])
-    if how == "shift":
-        r["t_sent"] -= 0.0005
-    elif how == "none":
-        r["t_sent"] = None
-    else:
-        del r["t_sent"]
+def plant_copy_not_as_scheduled(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
+    """The world publishes a copy with a due its sent record never gave it (the copy's record disagrees with its
+    sent record: the record mismatch of a columnar log), and the receiver does not list it."""
+    c = pick(data, received_copies(truth))
+    assert c.tick is not None
+    r, k = out_entry(rec, c)
+    r["due"][k] += pick(data, [0.0005, -0.0005])
+    c.tick["rx"] = [e for e in c.tick["rx"] if e is not c.entry]
 
 
 def plant_received_before_sent(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -858,26 +930,34 @@ def plant_target_missing_outcome(rec: RunRecords, truth: Truth, data: st.DataObj
     near = truth.world_end - SLACK - MARGIN
     if "target" in truth.orphaned:
         near = min(near, truth.orphaned["target"] - SLACK - MARGIN)
-    r = pick(data, [r for r in truth.target_delivered if r["t_sent"] < near])
-    rec.world = [x for x in rec.world if not (x.get("type") == "target" and x["dst"] == r["dst"]
-                                              and x["seq"] == r["seq"])]
+    r, _ = pick(data, [(r, fate) for r, fate in truth.target_delivered if r["t_sent"] < near])
+    for kind in ("out", "in_flight"):
+        for x, k in reversed(entries(rec.world, kind, type="target", seq=r["seq"], dst=r["dst"])):
+            remove_entry(rec.world, x, k)
 
 
 def plant_target_outcome_without_state(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
+    """The world heard a target state the target never logged, and dropped its copy to one agent."""
     j = pick(data, list(range(1, rec.n + 1)))
-    rec.world.insert(3, {"kind": "msg", "type": "target", "src": "target", "dst": j, "seq": 9999, "t_sent": 0.3,
-                         "outcome": "dropped", "reason": "loss", "distance": 1.0})
+    rec.world.insert(3, {"kind": "sent", "type": "target", "src": "target", "seq": 9999, "t_sent": 0.3, "t_recv": 0.301,
+                         "range": [], "dst": [j], "due": [None], "reason": ["loss"], "distance": [1.0]})
 
 
 def plant_target_conflict(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
-    """A delivered target copy also logged as dropped, or (with no duplication) delivered twice."""
-    r = pick(data, truth.target_delivered)
+    """A delivered target copy also dropped, or (with no duplication) delivered twice, or (with) three times."""
+    r, fate = pick(data, truth.target_delivered)
+    assert fate.due is not None and fate.out is not None
+    s = next(x for x in rec.world if x.get("kind") == "sent" and x["type"] == "target" and x["seq"] == r["seq"])
     how = pick(data, ["dropped", "twice"] if not truth.dup_ok else ["dropped", "thrice"])
-    extra = [{**r, "outcome": "dropped", "reason": "loss"}] if how == "dropped" else [dict(r)]
-    if how == "thrice":
-        extra = [{**r, "t_delivered": r["t_delivered"] + 1e-4}, {**r, "t_delivered": r["t_delivered"] + 2e-4}]
-    idx = rec.world.index(r) + 1
-    rec.world[idx:idx] = extra
+    if how == "dropped":
+        schedule(s, r["dst"], None, "loss")
+        return
+    [(out, _)] = entries(rec.world, "out", type="target", seq=r["seq"], dst=r["dst"], t=fate.out)
+    extra = [0.0] if how == "twice" else [1e-4, 2e-4]
+    for n, later in enumerate(extra, 1):
+        schedule(s, r["dst"], fate.due)
+        rec.world.insert(rec.world.index(out) + n, publication("target", "target", r["seq"], r["dst"], fate.due,
+                                                              fate.out + later))
 
 
 PLANTS: dict[str, tuple[Plant, str]] = {
@@ -893,14 +973,14 @@ PLANTS: dict[str, tuple[Plant, str]] = {
     "an outcome missing": (plant_missing_outcome, "missing_outcome"),
     "a delivered record missing": (plant_delivered_record_missing, "missing_outcome"),
     "an outcome for a peer out of range": (plant_range_and_outcome, "range_and_outcome"),
-    "an outcome for a message never sent": (plant_outcome_without_sent, "outcome_without_sent"),
+    "a copy of a message never sent": (plant_copy_of_no_message, "bad_outcome"),
     "a delivered copy also dropped": (plant_conflicting_outcomes, "conflicting_outcomes"),
     "a second copy with no duplication": (plant_unexpected_duplicate, "unexpected_duplicate"),
     "a third copy with duplication": (plant_third_copy, "conflicting_outcomes"),
     "a drop with no reason": (plant_no_reason, "bad_outcome"),
     "a copy delivered early": (plant_early_delivery, "early_delivery"),
     "mismatched t_sent in an rx": (plant_rx_restamped, "rx_mismatch"),
-    "mismatched t_sent in an outcome": (plant_record_restamped, "record_mismatch"),
+    "a copy published with a due it was never given": (plant_copy_not_as_scheduled, "bad_outcome"),
     "received before it was sent": (plant_received_before_sent, "acausal"),
     "a target copy missing": (plant_target_missing_outcome, "target_missing_outcome"),
     "a target copy of no state": (plant_target_outcome_without_state, "target_outcome_without_state"),
@@ -931,7 +1011,8 @@ TEXTS: dict[str, Callable[[Rec, Truth], str]] = {  # each finding's text, given 
     "outcome_without_sent": lambda r, t: rf"{_copy(r)}: {r['outcome']}, but never logged as sent",
     "conflicting_outcomes": lambda r, t: rf"{_copy(r)}: outcomes \[('\w+'(, )?)+\]",
     "unexpected_duplicate": lambda r, t: rf"{_copy(r)}: copy 2",
-    "bad_outcome": lambda r, t: re.escape(f"outcome {r.get('outcome')!r} reason {r.get('reason')!r}"),
+    "bad_outcome": lambda r, t: re.escape(f"malformed world record: {r['problem']}" if r["outcome"] == "malformed"
+                                          else f"outcome {r.get('outcome')!r} reason {r.get('reason')!r}"),
     "early_delivery": lambda r, t: rf"{_copy(r)}: delivered at {r['t_delivered']:.4f}, due "
                                    rf"{t.sent[(r['src'], r['seq'])]['t_recv'] + r['delay']:.4f}",
     "rx_mismatch": lambda r, t: rf"agent \d+ got \d+:\d+ stamped {_N}, sent at {_N}",
@@ -980,13 +1061,13 @@ SMALL_REPORT = """\
 accounting: OK (0 unexplained, 6 classified)
 phi sent 14 (world heard 13; 1 ticks waited, 0 tick indices missing)
 copies in range 9, out of range 4: delivered 4 (+0 duplicates), dropped 5 (burst 1, range_loss 3, rate 1), \
-in flight 0; loss ratio 0.5556; received 3
+in flight 0; delivery ratio 0.4444; received 3
 target states 3: delivered 4, dropped 0, in flight 0
 latency (world) n=4 mean 11.78 p50 6.82 p99 31.11 max 31.72 ms
 latency (rx)    n=3 mean 16.56 p50 12.53 p99 32.82 max 33.23 ms
 link delay      n=4 mean 10.00 p50 5.00 p99 29.40 max 30.00 ms
 world overhead  n=4 mean 0.83 p50 0.90 p99 1.39 max 1.40 ms
-links (src->dst: delivered/in range, ratio, latency p50/p99 ms):
+links (src->dst: delivered/(delivered + dropped), delivery ratio, latency p50/p99 ms):
   1->2: 2/3 0.667  16.73/31.42
   2->1: 2/6 0.333  6.82/11.32
 classified sent_after_world_stop: 2 (phi sent after (or within slack of) the world's stop: the world was gone)
@@ -1018,7 +1099,7 @@ def test_a_failed_report_names_each_unexplained_kind_with_examples() -> None:
         if c.tick is not None:
             c.tick["rx"].append(list(c.entry or []))  # every received copy listed twice: 3 phantoms
     twice, *others = list(truth.sent.values())[:4]
-    rec.world += [dict(s) for s in (twice, *others)]
+    rec.world += [again(s) for s in (twice, *others)]
     report = check(rec)
     lines = format_report(report, examples=2).splitlines()
     assert lines[0] == "accounting: FAILED (7 unexplained, 6 classified)"
@@ -1039,10 +1120,10 @@ def test_a_failed_report_names_each_unexplained_kind_with_examples() -> None:
 def test_an_empty_run_reports_nan_not_a_crash() -> None:
     report = check(RunRecords(n=2, agents={1: [], 2: []}))
     assert report.ok and report.world_stop is None and report.links == {}
-    assert math.isnan(report.counts.loss_ratio) and report.counts.dropped_total == 0
+    assert report.delivery.ratio is None and report.counts.dropped_total == 0
     lines = format_report(report).splitlines()
     assert lines[2] == ("copies in range 0, out of range 0: delivered 0 (+0 duplicates), dropped 0, in flight 0; "
-                        "loss ratio nan; received 0")
+                        "delivery ratio none; received 0")
     empty = (report.latency.mean, report.latency.p50, report.latency.p99, report.latency.min, report.latency.max)
     assert report.latency.n == 0 and all(math.isnan(x) for x in empty)
     assert "latency (world) none" in lines and not any(x.startswith("links") for x in lines)
@@ -1119,7 +1200,7 @@ def test_swarm_check_prints_the_report_and_exits_by_the_verdict(tmp_path: Path, 
     assert cli.main(["check", str(good)]) == 0
     out = capsys.readouterr().out
     assert out == format_report(check(rec)) + "\n" and out.startswith("accounting: OK")
-    rec.world.append(dict(next(iter(truth.sent.values()))))
+    rec.world.append(again(next(iter(truth.sent.values()))))
     bad = write_run(rec, tmp_path / "bad")
     assert cli.main(["check", str(bad)]) == 1
     assert "unexplained duplicate_sent: 1" in capsys.readouterr().out
@@ -1138,7 +1219,8 @@ def grid(ks1: list[int] | range = range(9), ks2: list[int] | range = range(9), w
     """Two agents ticking at k * Q; the world heard every tick, each copy out of range."""
     agents = {i: [{"kind": "tick", "k": k, "t": k * Q, "rx": []} for k in ks] for i, ks in ((1, ks1), (2, ks2))}
     world: list[Rec] = [{"kind": "sent", "type": "phi", "src": i, "seq": k, "t_sent": k * Q, "t_recv": k * Q,
-                         "range": [3 - i]} for i, ks in ((1, ks1), (2, ks2)) for k in ks]
+                         "range": [3 - i], "dst": [], "due": [], "reason": [], "distance": []}
+                        for i, ks in ((1, ks1), (2, ks2)) for k in ks]
     if world_stop is not None:
         world.append({"kind": "event", "t": world_stop, "event": "stop", "reason": "duration reached"})
     return RunRecords(n=2, agents=agents, world=world)
@@ -1154,17 +1236,37 @@ def unsent(rec: RunRecords, src: int, seq: int) -> RunRecords:
 
 
 def in_range(rec: RunRecords, src: int, seq: int, *outcomes: Rec) -> RunRecords:
-    """Put the peer of ``src:seq`` in range, with these outcome records."""
+    """Put the peer of ``src:seq`` in range, with copies of these outcomes (``delivered_at``, or dropped with a
+    reason): entries in its sent record, and the deliveries published right after it."""
     s = sent_of(rec, src, seq)
     s["range"] = []
-    rec.world[rec.world.index(s) + 1:rec.world.index(s) + 1] = [
-        {"kind": "msg", "type": "phi", "src": src, "dst": 3 - src, "seq": seq, "t_sent": s["t_sent"], **o}
-        for o in outcomes]
+    at = rec.world.index(s) + 1
+    for o in outcomes:
+        due = s["t_recv"] + o["delay"] if o["outcome"] == "delivered" else None
+        schedule(s, 3 - src, due, o.get("reason"))
+        if due is not None:
+            rec.world.insert(at, publication("phi", src, seq, 3 - src, due, o["t_delivered"]))
+            at += 1
+    return rec
+
+
+def per_copy_record(rec: RunRecords, src: int, seq: int, outcome: Rec) -> RunRecords:
+    """A copy of ``src:seq`` to its peer as a run recorded before the columnar log has it: a ``msg`` record of
+    its own (the sent record without its arrays)."""
+    s = sent_of(rec, src, seq)
+    for column in ("dst", "due", "reason", "distance"):
+        s.pop(column, None)
+    s["range"] = []
+    record = {"kind": "msg", "type": "phi", "src": src, "dst": 3 - src, "seq": seq, "t_sent": s["t_sent"], **outcome}
+    if record["outcome"] == "delivered":  # as the world wrote them then
+        record.update(latency=record["t_delivered"] - record["t_sent"], overhead=0.0)
+    rec.world.insert(rec.world.index(s) + 1, record)
     return rec
 
 
 def delivered_at(t: float, delay: float = 0.0) -> Rec:
-    return {"outcome": "delivered", "t_delivered": t, "delay": delay, "overhead": 0.0}
+    """Delivered at ``t``, due ``delay`` after the world heard it."""
+    return {"outcome": "delivered", "t_delivered": t, "delay": delay}
 
 
 def gone(rec: RunRecords, who: int | str, t: float) -> RunRecords:
@@ -1226,8 +1328,13 @@ BOUNDARIES: dict[str, tuple[Callable[[], RunRecords], float, dict[str, int], dic
                                                  {"unrecorded_after_world_stop": 1}),
     "heard just before": (lambda: in_range(grid(world_stop=2.5), 1, 7), 0.5, {"missing_outcome": 1}, {}),
     # causality, exactly at the limit: due at t_recv + delay, stamped as sent
-    "a copy stamped exactly EPS apart is the same copy": (lambda: receive(in_range(grid(), 1, 0, {
-        **delivered_at(0.25), "t_sent": 1e-6}), 2, 1, [1, 0, 1e-6, 0.25]), 0.1, {}, {}),
+    "a copy stamped exactly EPS apart is the same copy": (lambda: receive(in_range(grid(), 1, 0, delivered_at(0.25)),
+                                                                          2, 1, [1, 0, 1e-6, 0.25]), 0.1, {}, {}),
+    "a copy recorded per copy, stamped exactly EPS apart, is the same copy": (lambda: receive(per_copy_record(
+        grid(), 1, 0, {**delivered_at(0.25), "t_sent": 1e-6}), 2, 1, [1, 0, 0.0, 0.25]), 0.1, {}, {}),
+    "a copy recorded per copy, stamped more than EPS apart, is a record mismatch": (lambda: receive(per_copy_record(
+        grid(), 1, 0, {**delivered_at(0.25), "t_sent": 2e-6}), 2, 1, [1, 0, 0.0, 0.25]), 0.1,
+        {"record_mismatch": 1}, {}),
     "a copy exactly EPS early everywhere is on time": (lambda: receive(in_range(replace(grid(), world=[
         {**r, "t_sent": 1e-6, "t_recv": 1e-6} if r.get("kind") == "sent" and (r["src"], r["seq"]) == (1, 0) else r
         for r in grid().world]), 1, 0, delivered_at(0.0)), 2, 1, [1, 0, 1e-6, 0.0]), 0.1, {}, {}),
@@ -1235,8 +1342,8 @@ BOUNDARIES: dict[str, tuple[Callable[[], RunRecords], float, dict[str, int], dic
                                                    [1, 0, 0.0, 0.25]), 0.1, {}, {}),
     "delivered and received at the send time": (lambda: receive(in_range(grid(), 1, 0, delivered_at(0.0)), 2, 0,
                                                                 [1, 0, 0.0, 0.0]), 0.1, {}, {}),
-    "delivered before the send time": (lambda: receive(
-        in_range(grid(), 1, 1, {**delivered_at(0.25), "t_sent": 0.25}), 2, 1, [1, 1, 0.25, 0.25]), 0.1, {}, {}),
+    "delivered at the send time of a later tick": (lambda: receive(
+        in_range(grid(), 1, 1, delivered_at(0.25)), 2, 1, [1, 1, 0.25, 0.25]), 0.1, {}, {}),
     # rules 3 and 4: a delivery never listed, against the receiver's last tick (2.0) less the slack
     "delivered at the receiver's last tick less the slack": (lambda: in_range(grid(), 1, 6, delivered_at(1.5)), 0.5,
                                                              {}, {"delivered_after_receiver_stop": 1}),
@@ -1330,17 +1437,20 @@ DEFAULTS: dict[str, tuple[Callable[[], RunRecords], dict[str, int], dict[str, in
     "a sent record without a range list has every peer in range": (
         lambda: without(in_range(grid(), 1, 2, {"outcome": "dropped", "reason": "loss"}), "range", kind="sent", seq=2),
         {"missing_outcome": 1}, {}),  # 2:2 to agent 1 has no outcome
-    "a delivered record without a delay was due at once": (
-        lambda: without(receive(in_range(grid(), 1, 0, delivered_at(0.0)), 2, 1, [1, 0, 0.0, 0.125]), "delay",
+    "a delivered record without a delay was due at once (a run recorded per copy)": (
+        lambda: without(receive(per_copy_record(grid(), 1, 0, delivered_at(0.0)), 2, 1, [1, 0, 0.0, 0.125]), "delay",
                         kind="msg"), {}, {}),
+    "records per copy and columnar ones in one log read alike": (
+        lambda: receive(per_copy_record(receive(in_range(grid(), 1, 0, delivered_at(0.0)), 2, 1, [1, 0, 0.0, 0.125]),
+                                        2, 0, delivered_at(0.0)), 1, 1, [2, 0, 0.0, 0.125]), {}, {}),
     "a skew fault without an offset widens nothing": (
         lambda: unoffset(skewed(receive(in_range(grid(), 1, 0, delivered_at(0.0)), 2, 1, [1, 0, 0.0, -0.125]), 2, 0.5)),
         {"acausal": 1}, {}),
     "an agent the run does not have has no skew": (lambda: replace(grid(), world=[
         *grid().world,
-        {"kind": "sent", "type": "phi", "src": 3, "seq": 0, "t_sent": 1.0, "t_recv": 1.0, "range": []},
-        *({"kind": "msg", "type": "phi", "src": 3, "dst": j, "seq": 0, "t_sent": 1.0, **delivered_at(0.5)}
-          for j in (1, 2))]),
+        {"kind": "sent", "type": "phi", "src": 3, "seq": 0, "t_sent": 1.0, "t_recv": 1.0, "range": [], "dst": [1, 2],
+         "due": [1.0, 1.0], "reason": [None, None], "distance": [None, None]},
+        *(publication("phi", 3, 0, j, 1.0, 0.5) for j in (1, 2))]),
         {"world_sent_unknown": 1, "early_delivery": 2, "acausal": 2, "delivery_not_received": 2}, {}),
     "a tick record without an rx list received nothing": (lambda: replace(grid(), agents={
         1: [{k: v for k, v in r.items() if k != "rx"} for r in grid().agents[1]], 2: grid().agents[2]}), {}, {}),
@@ -1365,12 +1475,15 @@ def test_missing_tick_indices_are_counted_from_the_first_logged() -> None:
 
 
 def test_a_copy_dropped_then_delivered_is_a_conflict_and_its_delivery_still_counts() -> None:
-    rec = receive(in_range(grid(), 1, 0, {"outcome": "dropped", "reason": "loss"}, delivered_at(0.0)), 2, 1,
-                  [1, 0, 0.0, 0.125])
-    report = check(rec)
-    assert kinds(report) == ({"conflicting_outcomes": 1, "unexpected_duplicate": 1}, {})
-    assert (report.counts.dropped, report.counts.delivered, report.counts.duplicates) == ({"loss": 1}, 0, 1)
-    assert report.latency.n == 1 and report.rx_latency.n == 1
+    """In any order of its records: a columnar log has the drop first (in the sent record), a log recorded per
+    copy may have either.  The copy counts once, as delivered (as swarm.worldlog.delivery counts it)."""
+    drop = {"outcome": "dropped", "reason": "loss"}
+    for rec in (in_range(grid(), 1, 0, drop, delivered_at(0.0)), in_range(grid(), 1, 0, delivered_at(0.0), drop),
+                per_copy_record(per_copy_record(grid(), 1, 0, drop), 1, 0, delivered_at(0.0))):
+        report = check(receive(rec, 2, 1, [1, 0, 0.0, 0.125]))
+        assert kinds(report) == ({"conflicting_outcomes": 1}, {})
+        assert (report.counts.dropped, report.counts.delivered, report.counts.duplicates) == ({}, 1, 0)
+        assert report.latency.n == 1 and report.rx_latency.n == 1 and report.delivery.ratio == 1.0
 
 
 def test_a_link_with_nothing_in_range_has_no_ratio() -> None:

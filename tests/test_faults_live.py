@@ -46,7 +46,7 @@ import numpy as np
 import pytest
 from harness import ProcessSpawner, wait_for
 
-from swarm import cli
+from swarm import cli, worldlog
 from swarm.data import RunData, export_csv, load_run
 from swarm.logfile import iter_jsonl
 from swarm.scenario import dumps_toml, load
@@ -329,7 +329,7 @@ class Run:
 
 def _load(info: dict[str, Any]) -> Run:
     path = Path(info["path"])
-    sent = [r for r in iter_jsonl(path / "logs" / "world.jsonl") if r.get("kind") == "sent"]
+    sent = [dict(r) for r in worldlog.sent_records(iter_jsonl(path / "logs" / "world.jsonl"), "phi")]
     return Run(load_run(path), sent, info["exit"], info["replies"], info["windows"])
 
 

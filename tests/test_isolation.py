@@ -17,6 +17,8 @@ import psutil
 import pytest
 from harness import ManagedProcess, ProcessSpawner, wait_for
 
+from swarm import worldlog
+
 pytestmark = pytest.mark.e2e
 
 FOUR = "agents.positions=[[-1.0, 2.0, 0.0], [1.0, 2.0, -0.5], [2.0, 2.0, -1.0], [0.0, -2.0, 0.5]]"
@@ -58,8 +60,8 @@ def test_two_runs_at_once_never_exchange_a_message(processes: ProcessSpawner, tm
     assert b.wait(60) == 0, b.output()
 
     for run_dir, ids in ((a_dir, {1, 2, 3}), (b_dir, {1, 2, 3, 4})):
-        world = records(run_dir / "logs" / "world.jsonl")
-        sent = {(r["src"], r["seq"], r["t_sent"]) for r in world if r.get("kind") == "sent"}
+        world = worldlog.per_copy(records(run_dir / "logs" / "world.jsonl"))
+        sent = {(r["src"], r["seq"], r["t_sent"]) for r in worldlog.sent_records(world)}
         delivered = {
             (r["src"], r["dst"], r["seq"])
             for r in world
@@ -79,8 +81,8 @@ def test_two_runs_at_once_never_exchange_a_message(processes: ProcessSpawner, tm
                 assert (int(src), i, int(seq)) in delivered, (run_dir.name, i, src, seq)
 
     # The two runs' agent 1 did talk at the same sequence numbers: the stamps, not the ids, tell them apart.
-    a_sent = {(r["src"], r["seq"]): r["t_sent"] for r in records(a_dir / "logs" / "world.jsonl") if r.get("kind") == "sent"}
-    b_sent = {(r["src"], r["seq"]): r["t_sent"] for r in records(b_dir / "logs" / "world.jsonl") if r.get("kind") == "sent"}
+    a_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(a_dir / "logs" / "world.jsonl"))}
+    b_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(b_dir / "logs" / "world.jsonl"))}
     common = set(a_sent) & set(b_sent)
     assert common
     assert sum(a_sent[k] == b_sent[k] for k in common) < len(common) / 2

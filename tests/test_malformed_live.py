@@ -2,8 +2,8 @@
 
 A test client joins the run's router (the endpoint is in ``manifest.json``
 once the run is ready) and, while the agents tick, publishes bad payloads on
-every key a process of the run reads: the world's inputs (agents' phi and
-pose, the target's state), the agents' inputs (delivered phi and target) and
+every key a process of the run reads: the world's inputs (agents' ticks and
+poses, the target's state), the agents' inputs (delivered phi and target) and
 the launcher's control key.  The run must finish normally, and each receiver
 must have dropped, counted and logged every one of them with a reason that
 names the problem.
@@ -24,6 +24,7 @@ import pytest
 from harness import ProcessSpawner, wait_for
 
 from swarm import messages as M
+from swarm import worldlog
 from swarm.transport import Keys, TransportOptions, open_session
 
 pytestmark = pytest.mark.e2e
@@ -38,6 +39,11 @@ def pack(**fields: Any) -> bytes:
 
 def phi(src: Any = 1, **changes: Any) -> bytes:
     fields = {"v": 1, "kind": "phi", "src": src, "seq": 1, "t": 0.5, "phi": [0.0, 1.0, 0.0]}
+    return pack(**{**fields, **changes})
+
+
+def tick(src: Any = 1, **changes: Any) -> bytes:
+    fields = {"v": 1, "kind": "tick", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0], "phi": [0.0, 1.0, 0.0]}
     return pack(**{**fields, **changes})
 
 
@@ -59,15 +65,16 @@ OVERSIZED = pack(v=1, kind="phi", src=1, seq=1, t=0.5, phi=[0.0, 1.0, 0.0], pad=
 def world_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
     """(key, payload, what the reason must say) for the world's subscriptions."""
     return [
-        (k.phi_out(1), b"\xc1" + RANDOM, "not one msgpack object"),
-        (k.phi_out(1), pack(v=1, kind="phi", src=1, seq="one", t=0.5, phi=[0.0, 1.0, 0.0]), "'seq'"),
-        (k.phi_out(1), phi(v=2), "schema version"),
-        (k.phi_out(1), phi(phi=[math.nan, 1.0, 0.0]), "finite"),
-        (k.phi_out(1), phi(src=2), "from the key expression"),  # agent 2's id on agent 1's key
-        (k.phi_out(1), OVERSIZED, "over the limit"),
-        (k.pose_out(2), pose(src=2, p=[0.0, math.inf, 0.0]), "finite"),
-        (k.pose_out(2), pose(src=2, t="now"), "'t'"),
-        (k.pose_out(2), b"[1, 2, 3]", "msgpack"),
+        (k.tick_out(1), b"\xc1" + RANDOM, "not one msgpack object"),
+        (k.tick_out(1), tick(seq="one"), "'seq'"),
+        (k.tick_out(1), tick(v=2), "schema version"),
+        (k.tick_out(1), tick(phi=[math.nan, 1.0, 0.0]), "finite"),
+        (k.tick_out(1), tick(src=2), "from the key expression"),  # agent 2's id on agent 1's key
+        (k.tick_out(1), OVERSIZED, "over the limit"),
+        (k.tick_out(1), phi(), "kind"),  # a phi alone is what the world sends, not what it hears
+        (k.tick_out(2), pose(src=2, p=[0.0, math.inf, 0.0]), "finite"),
+        (k.tick_out(2), pose(src=2, t="now"), "'t'"),
+        (k.tick_out(2), b"[1, 2, 3]", "msgpack"),
         (k.target_out, target(vel=[2.0, 0.0]), "'vel'"),
         (k.target_out, target(t=math.inf), "finite"),
         (k.target_out, msgpack.packb([1, 2, 3]), "expected a msgpack map"),
@@ -158,11 +165,15 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
         assert all(math.isfinite(x) for t in ticks for x in t["p"])
     assert json.loads(manifest_path.read_text())["status"] == "finished"
     # None of the bad phi messages reached the relay: everything the world relayed is a real agent's.
-    sent_by_world = [r for r in records(logs / "world.jsonl") if r.get("kind") == "sent"]
+    world = records(logs / "world.jsonl")
+    sent_by_world = worldlog.sent_records(world, "phi")
     assert sent_by_world and all(r["t_sent"] != 0.5 or r["seq"] != 1 for r in sent_by_world)
+    # and the world's own log follows its format throughout
+    assert not [r for r in worldlog.per_copy(world) if r.get("outcome") == "malformed"]
 
 
 def test_the_payload_builders_make_valid_messages_when_left_alone() -> None:
     assert M.decode(phi(), expect_kind="phi").src == 1
+    assert M.decode(tick(), expect_kind="tick").phi == (0.0, 1.0, 0.0)
     assert M.decode(pose(), expect_kind="pose").p == (0.0, 1.0, 0.0)
     assert M.decode(target(), expect_kind="target").v == (2.0, 0.0, 0.0)

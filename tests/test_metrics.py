@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from worldlog_writer import delivered, dropped, write
+from worldlog_writer import phi as phi_msg
 
 from swarm.analysis import metrics as M
 from swarm.data import load_run
@@ -147,28 +150,37 @@ def test_violation_views_on_different_clocks_are_held_between_ticks() -> None:
 # Messages and the control loop
 
 
+_SEQ = itertools.count()
+
+
 def msg(outcome: str, typ: str = "phi", **kw: object) -> dict[str, object]:
-    return {"kind": "msg", "type": typ, "src": 1, "dst": 2, "seq": 0, "t_sent": 1.0, "outcome": outcome, **kw}
+    """A copy of a message of its own (another seq each time), in the per-copy view."""
+    return {"kind": "msg", "type": typ, "src": 1, "dst": 2, "seq": next(_SEQ), "t_sent": 1.0, "outcome": outcome, **kw}
 
 
 def test_delivery_ratio_and_drops_by_reason_are_exact() -> None:
+    twice = msg("delivered", latency=0.08, t_delivered=1.08)
     records = (
         [msg("delivered", latency=0.01 * k, t_delivered=1.0 + 0.01 * k) for k in range(1, 8)]  # 7 delivered
-        + [msg("dropped", reason="loss")] * 2
+        + [msg("dropped", reason="loss") for _ in range(2)]
         + [msg("dropped", reason="burst")]
         + [msg("in_flight")]
         + [msg("delivered", typ="target", latency=0.5, t_delivered=1.5)]
         + [{"kind": "sent", "type": "phi"}]  # not a copy
+        + [twice, {**twice, "latency": 0.09, "t_delivered": 1.09}, {**twice, "outcome": "dropped", "reason": "loss"}]
+        + [msg("malformed", problem="no copy the world scheduled")]
     )
     stats = M.message_stats(records)
     phi = stats["by_type"]["phi"]
-    assert (phi["delivered"], phi["dropped"], phi["in_flight"], phi["copies"]) == (7, 3, 1, 11)
-    assert phi["delivery_ratio"] == pytest.approx(0.7)
+    # the copy delivered twice (and logged dropped too) counts once, delivered, with a duplicate
+    assert (phi["delivered"], phi["duplicates"], phi["dropped"], phi["in_flight"], phi["copies"]) == (8, 1, 3, 1, 12)
+    assert phi["malformed"] == 1
+    assert phi["delivery_ratio"] == pytest.approx(8 / 11)
     assert phi["dropped_by_reason"] == {"burst": 1, "loss": 2}
-    assert phi["latency_p50"] == pytest.approx(0.04)
-    assert phi["latency_max"] == pytest.approx(0.07)
+    assert phi["latency_p50"] == pytest.approx(0.05)  # every delivery: 0.01 .. 0.09
+    assert phi["latency_max"] == pytest.approx(0.09)
     assert stats["by_type"]["target"]["delivery_ratio"] == 1.0
-    assert stats["all"]["delivery_ratio"] == pytest.approx(8 / 11)
+    assert stats["all"]["delivery_ratio"] == pytest.approx(9 / 12)
 
 
 def test_copies_delivered_before_the_epoch_do_not_count_in_latency() -> None:
@@ -245,11 +257,11 @@ def write_run(path: Path, kind: str = "sim") -> None:
                     "nbrs": [], "pseudo": [], "violation": [], "saturated": [], "late": 0.001,
                 }
                 f.write(json.dumps(rec) + "\n")
-    if kind == "emulation":
+    if kind == "emulation":  # agent 1's phi 0-4 to agent 2: four delivered after 10 ms, one lost
+        messages = [phi_msg(1, k, 1.0, 1.0, delivered(2, 1.0, 1.01)) for k in range(4)]
+        messages.append(phi_msg(1, 4, 1.0, 1.0, dropped(2)))
         with (path / "logs" / "world.jsonl").open("w") as f:
-            for _ in range(4):
-                f.write(json.dumps(msg("delivered", latency=0.01, t_delivered=1.01)) + "\n")
-            f.write(json.dumps(msg("dropped", reason="loss")) + "\n")
+            f.writelines(json.dumps(r) + "\n" for r in write(messages).records)
 
 
 def test_run_metrics_of_a_hand_written_run(tmp_path: Path) -> None:
@@ -270,7 +282,10 @@ def test_run_metrics_of_a_hand_written_run(tmp_path: Path) -> None:
 
 def test_run_metrics_of_an_emulated_run_include_network_and_loop(tmp_path: Path) -> None:
     write_run(tmp_path / "emu", kind="emulation")
-    s = M.run_metrics(load_run(tmp_path / "emu"))["summary"]
+    data = load_run(tmp_path / "emu")
+    # read per copy: the drop with its sent record, the deliveries when they went out
+    assert [(m["outcome"], m["seq"]) for m in data.messages] == [("dropped", 4)] + [("delivered", k) for k in range(4)]
+    s = M.run_metrics(data)["summary"]
     assert s["delivery_ratio"] == pytest.approx(0.8)
     assert s["dropped"] == 1
     assert s["latency_p50"] == pytest.approx(0.01)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -537,10 +537,12 @@ def test_violation_seen_by_an_agent_without_a_log_of_its_own() -> None:
 @dataclass
 class Traffic:
     records: list[dict[str, Any]]
-    delivered: dict[str, int]
+    delivered: dict[str, int]  # copies delivered (each once)
     dropped: dict[str, dict[str, int]]
     in_flight: dict[str, int]
-    latencies: dict[str, list[float]]  # those that count (delivered at or after the epoch)
+    latencies: dict[str, list[float]]  # those that count (every delivery at or after the epoch)
+    duplicates: dict[str, int] = field(default_factory=dict)
+    malformed: dict[str, int] = field(default_factory=dict)
 
 
 @st.composite
@@ -553,9 +555,22 @@ def traffic(draw: st.DrawFn) -> Traffic:
         out.in_flight[typ] = draw(st.integers(0, 3))
         out.dropped[typ] = {}
         out.latencies[typ] = []
-        for _ in range(out.delivered[typ]):
+        out.duplicates[typ] = 0
+        out.malformed[typ] = draw(st.integers(0, 2))
+        out.records += [{**base, "outcome": "malformed", "problem": "x"} for _ in range(out.malformed[typ])]
+        for n_copy in range(out.delivered[typ]):
             lat = draw(st.integers(1, 200)) / 1000
             rec = {**base, "outcome": "delivered", "latency": lat, "t_sent": 0.5, "t_delivered": 0.5 + lat}
+            # records that name their copy: a duplicate of it, or a drop of the same copy (it still counts delivered)
+            also = draw(st.sampled_from(["", "", "duplicate", "dropped too"]))
+            if also:
+                rec.update(src=1, dst=2, seq=n_copy)
+                later = draw(st.integers(1, 200)) / 1000
+                out.records.append({**rec, "latency": later, "t_delivered": 0.5 + later} if also == "duplicate"
+                                   else {**rec, "outcome": "dropped", "reason": "loss"})
+                if also == "duplicate":
+                    out.duplicates[typ] += 1
+                    out.latencies[typ].append(later)
             how = draw(st.sampled_from(["counts", "early", "no time", "no latency"]))
             if how == "early":  # delivered before the start epoch: not a latency sample
                 rec["t_delivered"] = -0.5 + lat / 10
@@ -579,7 +594,8 @@ def traffic(draw: st.DrawFn) -> Traffic:
     return out
 
 
-def expected_stats(delivered: int, dropped: dict[str, int], in_flight: int, lat: list[float]) -> dict[str, Any]:
+def expected_stats(delivered: int, dropped: dict[str, int], in_flight: int, lat: list[float], duplicates: int = 0,
+                   malformed: int = 0) -> dict[str, Any]:
     n_dropped = sum(dropped.values())
     offered = delivered + n_dropped
     ordered = sorted(lat)
@@ -595,8 +611,10 @@ def expected_stats(delivered: int, dropped: dict[str, int], in_flight: int, lat:
     return {
         "copies": delivered + n_dropped + in_flight,
         "delivered": delivered,
+        "duplicates": duplicates,
         "dropped": n_dropped,
         "in_flight": in_flight,
+        "malformed": malformed,
         "delivery_ratio": delivered / offered if offered else None,
         "dropped_by_reason": dict(sorted(dropped.items())),
         "latency_p50": pct(50),
@@ -622,16 +640,19 @@ def assert_stats(got: dict[str, Any], want: dict[str, Any]) -> None:
 def test_message_stats_count_what_was_planted(tr: Traffic) -> None:
     stats = M.message_stats(tr.records)
     assert set(stats) == {"all", "by_type"}
-    present = sorted(typ for typ in tr.delivered if tr.delivered[typ] + sum(tr.dropped[typ].values()) + tr.in_flight[typ])
+    present = sorted(typ for typ in tr.delivered
+                     if tr.delivered[typ] + sum(tr.dropped[typ].values()) + tr.in_flight[typ] + tr.malformed[typ])
     assert list(stats["by_type"]) == present
     for typ in present:
-        assert_stats(stats["by_type"][typ], expected_stats(tr.delivered[typ], tr.dropped[typ], tr.in_flight[typ], tr.latencies[typ]))
+        assert_stats(stats["by_type"][typ], expected_stats(tr.delivered[typ], tr.dropped[typ], tr.in_flight[typ],
+                                                           tr.latencies[typ], tr.duplicates[typ], tr.malformed[typ]))
     reasons: dict[str, int] = {}
     for d in tr.dropped.values():
         for r, c in d.items():
             reasons[r] = reasons.get(r, 0) + c
     every = expected_stats(
-        sum(tr.delivered.values()), reasons, sum(tr.in_flight.values()), [x for v in tr.latencies.values() for x in v]
+        sum(tr.delivered.values()), reasons, sum(tr.in_flight.values()), [x for v in tr.latencies.values() for x in v],
+        sum(tr.duplicates.values()), sum(tr.malformed.values()),
     )
     assert_stats(stats["all"], every)
 

@@ -101,7 +101,7 @@ class Sample:
         self.payload = type("Payload", (), {"to_bytes": lambda _self: data})()
 
 
-def test_the_status_line_takes_ticks_from_the_poses_and_the_lag_from_the_worlds_status() -> None:
+def test_the_status_line_takes_ticks_from_the_agents_and_the_lag_from_the_worlds_status() -> None:
     from swarm import messages as M
     from swarm.launcher import LiveStatus
     from swarm.scenario import load
@@ -109,9 +109,11 @@ def test_the_status_line_takes_ticks_from_the_poses_and_the_lag_from_the_worlds_
     live = LiveStatus(load("quick", ["time.phase=spread"]))
     dt, phase2 = live.ticks.period, live.ticks.phases[2]
     for k in range(20):
-        live.on_pose(Sample(M.encode(M.PoseMsg(src=2, seq=k, t=k * dt + phase2, p=(1.0, 2.0, 3.0)))))
+        live.on_tick(Sample(M.encode(M.TickMsg(src=2, seq=k, t=k * dt + phase2, p=(1.0, 2.0, 3.0), phi=(1.0, 0, 0)))))
     assert not live.recent_load().overloaded and "OVERLOADED" not in live.summary()
     live.on_world(Sample(json.dumps({"delivered": 5, "dropped": {}, "lag": 3 * dt}).encode()))
     assert live.recent_load().overloaded and "OVERLOADED" in live.summary()
-    live.on_pose(Sample(M.encode(M.PoseMsg(src=2, seq=25, t=25 * dt + phase2, p=(1.0, 2.0, 3.0)))))
+    live.on_tick(Sample(M.encode(M.PoseMsg(src=2, seq=25, t=25 * dt + phase2, p=(1.0, 2.0, 3.0)))))  # a pose alone too
+    live.on_tick(Sample(M.encode(M.PhiMsg(src=2, seq=26, t=26 * dt + phase2, phi=(1.0, 0.0, 0.0)))))  # not a tick: skipped
+    assert live.bad == 1
     assert live.whole_run_load(None, 1.0, None).skipped == 5  # ticks 20..24

@@ -69,10 +69,8 @@ def router() -> Iterator[tuple[zenoh.Session, str]]:
 def test_key_layout() -> None:
     k = Keys("run-7")
     assert k.prefix == "swarm/run-7"
-    assert k.phi_out(2) == "swarm/run-7/agent/2/phi"
-    assert k.pose_out(2) == "swarm/run-7/agent/2/pose"
-    assert k.phi_out_all == "swarm/run-7/agent/*/phi"
-    assert k.pose_out_all == "swarm/run-7/agent/*/pose"
+    assert k.tick_out(2) == "swarm/run-7/agent/2/tick"
+    assert k.tick_out_all == "swarm/run-7/agent/*/tick"
     assert k.target_out == "swarm/run-7/target/state"
     assert k.phi_in(5) == "swarm/run-7/deliver/5/phi"
     assert k.target_in(5) == "swarm/run-7/deliver/5/target"
@@ -81,13 +79,14 @@ def test_key_layout() -> None:
     assert k.alive_all == "swarm/run-7/alive/**"
     assert k.fault == "swarm/run-7/fault"
     assert zenoh.KeyExpr(k.alive_all).includes(k.alive("world", "main"))
-    assert zenoh.KeyExpr(k.phi_out_all).includes(k.phi_out(12))
+    assert zenoh.KeyExpr(k.tick_out_all).includes(k.tick_out(12))
 
 
 @pytest.mark.parametrize(
     ("key", "channel", "expected"),
     [
-        ("swarm/r/agent/0/phi", "phi", 0),
+        ("swarm/r/agent/0/tick", "tick", 0),
+        ("swarm/r/agent/3/tick", None, 3),
         ("swarm/r/agent/17/phi", "phi", 17),
         ("swarm/r/agent/17/pose", "pose", 17),
         ("swarm/r/agent/17/pose", None, 17),
@@ -108,7 +107,7 @@ def test_agent_of(key: str, channel: str | None, expected: int | None) -> None:
 
 def test_agent_of_accepts_key_expr() -> None:
     k = Keys("r")
-    assert k.agent_of(zenoh.KeyExpr(k.phi_out(4))) == 4
+    assert k.agent_of(zenoh.KeyExpr(k.tick_out(4))) == 4
 
 
 @pytest.mark.parametrize("run_id", ["", "a/b", "a*", "a b", "x$y", "q?"])
@@ -119,7 +118,7 @@ def test_bad_run_id(run_id: str) -> None:
 
 def test_bad_agent_id() -> None:
     with pytest.raises(TransportError, match="agent id"):
-        Keys("r").phi_out(-1)
+        Keys("r").tick_out(-1)
 
 
 # --------------------------------------------------------------------------
@@ -316,8 +315,7 @@ def test_two_runs_never_hear_each_other() -> None:
             control = pub_a.declare_publisher(a.control)
             wait_for(lambda: control.matching_status, 5, what="run A's control subscriber")
             for i in range(1, 4):
-                pub_a.put(a.phi_out(i), b"phi")
-                pub_a.put(a.pose_out(i), b"pose")
+                pub_a.put(a.tick_out(i), b"tick")
                 pub_a.put(a.phi_in(i), b"phi")
             pub_a.put(a.target_out, b"target")
             control.put(b"start")
@@ -340,10 +338,10 @@ def test_prefixes_isolate_runs_on_one_router(router: tuple[zenoh.Session, str]) 
         sub_b = sub.declare_subscriber(b.prefix + "/**", inbox_b)
         control = pub.declare_publisher(a.control)
         wait_for(lambda: control.matching_status, 5, what="route to run A's subscriber")
-        pub.put(a.phi_out(1), b"x")
+        pub.put(a.tick_out(1), b"x")
         control.put(b"stop")
         assert inbox_a.wait_for_key(a.control, 5)
-        assert inbox_a.keys == [a.phi_out(1), a.control]
+        assert inbox_a.keys == [a.tick_out(1), a.control]
         assert not inbox_b.wait_for_any(0.2), inbox_b.keys
         for entity in (sub_a, sub_b, control):
             entity.undeclare()

@@ -26,6 +26,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.messages import (
+    MAX_BATCH,
+    MAX_BATCH_BYTES,
     MAX_BYTES,
     MAX_INT,
     NAMED_SENDERS,
@@ -37,27 +39,30 @@ from swarm.messages import (
     StartMsg,
     StopMsg,
     TargetMsg,
+    TickMsg,
     decode,
+    decode_batch,
     encode,
 )
 
 # -- the schema, as documented ------------------------------------------------
 
-KINDS: Final = ("phi", "pose", "target", "start", "stop")
+KINDS: Final = ("tick", "phi", "pose", "target", "start", "stop")
 CLASSES: Final[dict[str, type[Any]]] = {
-    "phi": PhiMsg, "pose": PoseMsg, "target": TargetMsg, "start": StartMsg, "stop": StopMsg,
+    "tick": TickMsg, "phi": PhiMsg, "pose": PoseMsg, "target": TargetMsg, "start": StartMsg, "stop": StopMsg,
 }
 HEADER: Final = ("v", "kind", "src", "seq", "t")
 BODY: Final[dict[str, tuple[str, ...]]] = {
-    "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
+    "tick": ("p", "phi"), "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
 }
 VECTOR_KEYS: Final = frozenset({"phi", "p", "vel"})
-AGENT_KINDS: Final = ("phi", "pose")
+AGENT_KINDS: Final = ("tick", "phi", "pose")
 NAMED_KINDS: Final = ("target", "start", "stop")
 NAMES: Final = "['launcher', 'target', 'world']"  # how a reason lists the named senders
 
 # One valid wire map per kind; tests change one thing at a time.
 VALID: Final[dict[str, dict[str, Any]]] = {
+    "tick": {"v": 1, "kind": "tick", "src": 5, "seq": 9, "t": 0.5, "p": [0.25, 1.0, -0.5], "phi": [0.6, 0.0, 0.8]},
     "phi": {"v": 1, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]},
     "pose": {"v": 1, "kind": "pose", "src": 2, "seq": 0, "t": 0.25, "p": [1.0, -2.0, 3.5]},
     "target": {"v": 1, "kind": "target", "src": "target", "seq": 4, "t": 2.0,
@@ -161,6 +166,7 @@ seq = st.integers(min_value=0, max_value=MAX_INT)
 scale = st.floats(min_value=5e-324, allow_infinity=False) | st.integers(min_value=1, max_value=2**64 - 1)
 
 MESSAGES: Final[dict[str, st.SearchStrategy[Message]]] = {
+    "tick": st.builds(TickMsg, agent, seq, number, vec3, vec3),
     "phi": st.builds(PhiMsg, agent, seq, number, vec3),
     "pose": st.builds(PoseMsg, agent, seq, number, vec3),
     "target": st.builds(TargetMsg, named, seq, number, vec3, vec3),
@@ -659,3 +665,88 @@ def test_encode_refuses_what_is_not_a_message(value: object) -> None:
     with pytest.raises(TypeError) as info:
         encode(value)  # type: ignore[arg-type]
     assert str(info.value) == f"not a message: {shown(value)}"
+
+
+# -- batches: every copy due to one agent at one instant, in one payload -------------
+
+def batch_view(items: list[Message | MalformedMessage]) -> list[Message | str]:
+    """A batch's items with each problem as its reason (exceptions do not compare equal)."""
+    return [i.reason if isinstance(i, MalformedMessage) else i for i in items]
+
+
+def test_batch_limits_are_documented() -> None:
+    assert MAX_BATCH == 1000 and MAX_BATCH_BYTES == MAX_BATCH * MAX_BYTES
+
+
+@given(st.lists(st.one_of(*MESSAGES.values()), max_size=20))
+def test_a_batch_decodes_to_its_messages_in_order(msgs: list[Message]) -> None:
+    payload = b"".join(encode(m) for m in msgs)
+    assert batch_view(decode_batch(payload)) == (msgs or ["payload: empty"])
+    assert batch_view(decode_batch(memoryview(payload))) == batch_view(decode_batch(bytearray(payload))) == batch_view(
+        decode_batch(payload))
+
+
+def test_one_message_is_a_batch_of_one() -> None:
+    for kind in KINDS:
+        assert decode_batch(pack(VALID[kind])) == [decode(pack(VALID[kind]))]
+
+
+@given(st.lists(st.sampled_from(KINDS), min_size=1, max_size=12), st.data())
+def test_a_bad_message_is_refused_alone_and_the_rest_kept(kinds: list[str], data: st.DataObject) -> None:
+    bad = data.draw(st.sets(st.integers(0, len(kinds) - 1)))
+    maps = [wire(k, v=2) if n in bad else wire(k) for n, k in enumerate(kinds)]
+    items = decode_batch(b"".join(pack(m) for m in maps))
+    assert len(items) == len(kinds)
+    for n, item in enumerate(items):
+        if n in bad:
+            assert isinstance(item, MalformedMessage) and "schema version" in item.reason
+        else:
+            assert item == decode(pack(maps[n]))
+
+
+def test_expected_kind_and_sender_are_checked_per_message() -> None:
+    phi, stop = pack(VALID["phi"]), pack(VALID["stop"])
+    first, second = decode_batch(phi + stop, expect_kind="phi")
+    assert first == decode(phi) and isinstance(second, MalformedMessage) and "expected 'phi'" in second.reason
+    first, second = decode_batch(phi + pack(wire("phi", src=4)), expect_src=3)
+    assert first == decode(phi) and isinstance(second, MalformedMessage) and "from the key expression" in second.reason
+
+
+def test_bytes_that_stop_being_msgpack_end_the_batch() -> None:
+    phi = pack(VALID["phi"])
+    *good, problem = decode_batch(phi + phi + b"\xc1" + phi)
+    assert good == [decode(phi)] * 2 and "not one msgpack object" in problem.reason  # type: ignore[union-attr]
+    *good, problem = decode_batch(phi + phi[:-3])
+    assert good == [decode(phi)] and problem.reason == "payload: not one msgpack object (truncated)"  # type: ignore[union-attr]
+
+
+def test_an_item_that_is_not_a_map_ends_the_batch_with_one_problem() -> None:
+    # Junk is one refusal, not one per integer of it.
+    assert batch_view(decode_batch(b"[1, 2, 3]")) == ["payload: expected a msgpack map, got int"]
+    items = decode_batch(pack(VALID["phi"]) + msgpack.packb([1, 2]) + pack(VALID["phi"]))
+    assert batch_view(items[1:]) == ["payload: expected a msgpack map, got list"]
+
+
+def test_a_message_over_the_limit_is_refused_alone_in_a_batch() -> None:
+    phi = pack(VALID["phi"])
+    first, big, last = decode_batch(phi + padded(MAX_BYTES + 1) + phi)
+    assert first == last == decode(phi)
+    assert batch_view([big]) == [f"payload: {MAX_BYTES + 1} bytes is over the limit of {MAX_BYTES}"]
+    assert batch_view(decode_batch(padded(MAX_BYTES))) == ["'phi' message: unexpected ['pad']"]  # parsed, not refused unread
+
+
+def test_batch_size_limits() -> None:
+    assert batch_view(decode_batch(b"\xc1" * (MAX_BATCH_BYTES + 1))) == [
+        f"payload: {MAX_BATCH_BYTES + 1} bytes is over the batch limit of {MAX_BATCH_BYTES}"]
+    stop = pack(VALID["stop"])
+    items = decode_batch(stop * (MAX_BATCH + 5))
+    assert items[:MAX_BATCH] == [decode(stop)] * MAX_BATCH
+    assert batch_view(items[MAX_BATCH:]) == [f"payload: more than {MAX_BATCH} messages in one batch"]
+    assert batch_view(decode_batch("text")) == ["payload: expected bytes, got str"]  # type: ignore[arg-type]
+
+
+@settings(max_examples=300)
+@given(st.binary(max_size=300))
+def test_random_bytes_never_raise_from_decode_batch(data: bytes) -> None:
+    items = decode_batch(data)
+    assert items and all(isinstance(i, (MalformedMessage, *CLASSES.values())) for i in items)

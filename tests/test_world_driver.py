@@ -15,7 +15,9 @@ from __future__ import annotations
 import json
 import logging
 import math
+import queue
 import sys
+from collections import deque
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,40 +133,40 @@ def matches(expr: str, key: str) -> bool:
     return len(e) == len(k) and all(a in ("*", b) for a, b in zip(e, k))
 
 
-class Condition:
-    """World.lock for the loop: ``wait`` lets fake time pass, up to the next scripted input."""
+class Inbox:
+    """World.inbox for the loop: ``get`` lets fake time pass, up to the next scripted input."""
 
     def __init__(self, wall: FakeWall, clock: SimClock) -> None:
         self.wall, self.clock = wall, clock
-        self.script: list[tuple[float, Callable[[], None]]] = []  # (sim time, action), in time order
+        self.items: deque[tuple[str, bytes]] = deque()
+        self.script: list[tuple[float, Callable[[], object]]] = []  # (sim time, action), in time order
         self.waits: list[float] = []
-        self.notified = 0
 
-    def at(self, t: float, action: Callable[[], None]) -> None:
+    def at(self, t: float, action: Callable[[], object]) -> None:
         self.script.append((t, action))
         self.script.sort(key=lambda entry: entry[0])
 
-    def __enter__(self) -> Condition:
-        return self
+    def put(self, item: tuple[str, bytes]) -> None:
+        self.items.append(item)
 
-    def __exit__(self, *exc: object) -> None:
-        pass
+    def get_nowait(self) -> tuple[str, bytes]:
+        if not self.items:
+            raise queue.Empty
+        return self.items.popleft()
 
-    def notify(self) -> None:
-        self.notified += 1
-
-    def wait(self, timeout: float) -> bool:
+    def get(self, timeout: float) -> tuple[str, bytes]:
         assert timeout >= 0.0
         self.waits.append(timeout)
         assert len(self.waits) < 1000, "the loop does not advance"
-        wake = self.wall.t + timeout
-        if self.script and self.clock.wall_at(self.script[0][0]) <= wake:
-            t, action = self.script.pop(0)
-            self.wall.t = max(self.wall.t, self.clock.wall_at(t))
-            action()
-            return True
-        self.wall.t = wake
-        return False
+        if not self.items:
+            wake = self.wall.t + timeout
+            if self.script and self.clock.wall_at(self.script[0][0]) <= wake:
+                t, action = self.script.pop(0)
+                self.wall.t = max(self.wall.t, self.clock.wall_at(t))
+                action()
+            else:
+                self.wall.t = wake
+        return self.get_nowait()
 
 
 class DrivenNode(Node):
@@ -196,7 +198,8 @@ class Rig:
     node: DrivenNode
     session: Session
     wall: FakeWall
-    lock: Condition
+    inbox: Inbox
+    stepping: bool = False  # inputs are relayed as they come (no loop runs): as a pass of the loop would
 
     def at_time(self, t: float) -> None:
         self.wall.t = self.node.clock.wall_at(t)  # type: ignore[union-attr]
@@ -206,16 +209,25 @@ class Rig:
         return self.node.keys
 
     def phi(self, src: int, seq: int, t: float, *, key_src: int | None = None, **kw: Any) -> bytes:
-        payload = M.encode(M.PhiMsg(src, seq, t, (0.1 * src, 0.0, -0.1)))
-        assert self.session.put(self.keys.phi_out(key_src or src), payload, **kw) == 1
-        return payload
+        """Agent ``src``'s tick message (at the pose the world holds); returns the phi the world forwards."""
+        p = self.world.relay.pose(src) or (0.0, 0.0, 0.0)
+        phi = (0.1 * src, 0.0, -0.1)
+        tick = M.encode(M.TickMsg(src, seq, t, p, phi))
+        self.put(self.keys.tick_out(key_src or src), tick, **kw)
+        return M.encode(M.PhiMsg(src, seq, t, phi))
 
     def pose(self, src: int, t: float, p: tuple[float, float, float]) -> None:
-        assert self.session.put(self.keys.pose_out(src), M.encode(M.PoseMsg(src, 0, t, p))) == 1
+        self.put(self.keys.tick_out(src), M.encode(M.PoseMsg(src, 0, t, p)))
+
+    def put(self, key: str, payload: bytes, **kw: Any) -> None:
+        """A sample on ``key``: to the world's inbox, and relayed at once when stepping."""
+        assert self.session.put(key, payload, **kw) == 1
+        if self.stepping:
+            self.world.step()
 
     def target(self, seq: int, t: float, p: tuple[float, float, float] = (0.0, 2.0, 0.0)) -> bytes:
         payload = M.encode(M.TargetMsg("target", seq, t, p, (2.0, 0.0, 0.0)))
-        assert self.session.put(self.keys.target_out, payload) == 1
+        self.put(self.keys.target_out, payload)
         return payload
 
     def fault(self, request: dict[str, Any]) -> dict[str, Any]:
@@ -224,6 +236,11 @@ class Rig:
         [(key, reply)] = query.replies
         assert key == self.keys.fault_node("world")
         return json.loads(reply)  # type: ignore[no-any-return]
+
+    def outs(self, **where: Any) -> list[tuple[Any, int, int, float, float]]:
+        """Every copy published, from the ``out`` records: (src, seq, dst, due, t out)."""
+        return [(src, seq, o["dst"], due, o["t"]) for o in self.records("out", **where)
+                for src, seq, due in zip(o["src"], o["seq"], o["due"])]
 
     def records(self, kind: str, **where: Any) -> list[dict[str, Any]]:
         return [r for r in self.node.records if r["kind"] == kind and all(r.get(k) == v for k, v in where.items())]
@@ -253,11 +270,11 @@ def make_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *overrides: str) -
     wall = FakeWall(EPOCH)
     node = DrivenNode(run.path, wall)
     world = World(node)
-    lock = Condition(wall, node.clock)  # type: ignore[arg-type]
-    world.lock = lock  # type: ignore[assignment]
+    inbox = Inbox(wall, node.clock)  # type: ignore[arg-type]
+    world.inbox = inbox  # type: ignore[assignment]
     # The status period on the fake wall; a monotonic clock's origin is arbitrary: here it starts at 0.
     monkeypatch.setattr(process, "time", SimpleNamespace(monotonic=lambda: wall.t - EPOCH, perf_counter=lambda: wall.t))
-    return Rig(world, node, node.session, wall, lock)  # type: ignore[arg-type]
+    return Rig(world, node, node.session, wall, inbox)  # type: ignore[arg-type]
 
 
 @pytest.fixture
@@ -265,6 +282,7 @@ def rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Rig]:
     """A world whose inputs are handled from callbacks only (its loop is not running)."""
     r = make_rig(tmp_path, monkeypatch)
     r.world._setup()
+    r.stepping = True
     yield r
 
 
@@ -287,21 +305,23 @@ def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
     rig.at_time(0.5)
     rig.session.put_cost = 0.125  # wall seconds per publish: 0.25 sim s late
     payload = rig.phi(2, 7, 0.375)
-    assert rig.deliveries() == [(rig.keys.phi_in(3), payload)]  # 2 hears 3 only (d = 1.5)
-    assert rig.records("sent") == [
-        {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "range": [1]}
+    assert rig.deliveries() == [(rig.keys.phi_in(3), payload)]  # 2 hears 3 only (d = 1.5): its phi alone
+    assert M.decode(payload) == M.PhiMsg(2, 7, 0.375, (0.2, 0.0, -0.1))
+    assert [approx(r) for r in rig.records("sent")] == [approx(
+        {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "range": [1],
+         "dst": [3], "due": [0.5], "reason": [None], "distance": [D23]}
+    )]
+    assert rig.records("out") == [
+        {"kind": "out", "type": "phi", "dst": 3, "t": 0.75, "src": [2], "seq": [7], "due": [0.5]}
     ]
-    assert rig.records("msg") == [approx({
-        "kind": "msg", "type": "phi", "src": 2, "dst": 3, "seq": 7, "t_sent": 0.375, "outcome": "delivered",
-        "delay": 0.0, "distance": D23, "t_delivered": 0.75, "latency": 0.375, "overhead": 0.25,
-    })]
-    assert rig.lock.notified == 1  # the loop is told about the new queue
     assert rig.world.counts == {"sent": 1, "delivered": 1}
 
 
 def test_out_of_range_copies_are_listed_not_recorded(rig: Rig) -> None:
-    rig.phi(1, 0, 0.0)
-    assert rig.records("sent")[0]["range"] == [2, 3] and rig.records("msg") == [] and rig.deliveries() == []
+    rig.phi(1, 0, -2.0)  # at its initial pose: a tick carries the pose the world holds (see Rig.phi)
+    [sent] = rig.records("sent")
+    assert sent["range"] == [2, 3] and sent["dst"] == sent["due"] == sent["reason"] == sent["distance"] == []
+    assert rig.records("out") == [] and rig.deliveries() == []
     # The first pose replaces the initial one, even stamped before -1 s (the first tick of a fast run, or a
     # clock skewed back); an older pose than the one held is then ignored.
     rig.pose(1, -1.5, (1.5, 2.0, -0.5))
@@ -309,20 +329,29 @@ def test_out_of_range_copies_are_listed_not_recorded(rig: Rig) -> None:
     rig.phi(1, 1, 0.0)
     assert rig.records("sent")[1]["range"] == []
     assert [k for k, _ in rig.deliveries()] == [rig.keys.phi_in(2), rig.keys.phi_in(3)]
-    assert [r["distance"] for r in rig.records("msg")] == [pytest.approx(0.5), pytest.approx(math.sqrt(0.5))]
+    assert rig.records("sent")[1]["distance"] == [pytest.approx(0.5), pytest.approx(math.sqrt(0.5))]
+
+
+def test_a_tick_moves_its_sender_before_its_range_is_checked(rig: Rig) -> None:
+    # The pose and the phi travel together: the range is checked at the pose of the same tick.
+    tick = M.TickMsg(1, 3, 0.25, (1.5, 2.0, -0.5), (0.0, 0.0, 1.0))
+    rig.put(rig.keys.tick_out(1), M.encode(tick))
+    assert rig.world.relay.pose(1) == (1.5, 2.0, -0.5)
+    assert rig.records("sent")[0]["range"] == [] and rig.records("sent")[0]["dst"] == [2, 3]
 
 
 def test_the_target_reaches_every_agent_without_range(rig: Rig) -> None:
     rig.at_time(1.0)
     payload = rig.target(4, 0.96875, p=(0.0, 2.0, 0.0))
     assert rig.deliveries() == [(rig.keys.target_in(j), payload) for j in (1, 2, 3)]
-    assert [approx(r) for r in rig.records("msg")] == [approx({
-        "kind": "msg", "type": "target", "src": "target", "dst": j, "seq": 4, "t_sent": 0.96875,
-        "outcome": "delivered", "delay": 0.0, "distance": d, "t_delivered": 1.0, "latency": 0.03125,
-        "overhead": 0.0,
-    }) for j, d in [(1, 1.0), (2, math.sqrt(1.25)), (3, math.sqrt(5.0))]]
-    assert rig.records("sent") == []  # a target message is not "sent" by an agent
-    assert rig.world.counts == {"sent": 0, "delivered": 3} and rig.lock.notified == 1
+    assert [approx(r) for r in rig.records("sent")] == [approx({
+        "kind": "sent", "type": "target", "src": "target", "seq": 4, "t_sent": 0.96875, "t_recv": 1.0,
+        "range": [], "dst": [1, 2, 3], "due": [1.0] * 3, "reason": [None] * 3,
+        "distance": [1.0, math.sqrt(1.25), math.sqrt(5.0)]})]
+    assert rig.records("out") == [
+        {"kind": "out", "type": "target", "dst": j, "t": 1.0, "src": ["target"], "seq": [4], "due": [1.0]}
+        for j in (1, 2, 3)]
+    assert rig.world.counts == {"sent": 0, "delivered": 3}  # "sent" counts phi
 
 
 def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
@@ -331,53 +360,42 @@ def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
     rig.at_time(0.25)
     rig.phi(3, 5, 0.25)
     rig.target(6, 0.25)
-    assert rig.records("msg", outcome="dropped") == [
-        approx({"kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 5, "t_sent": 0.25, "outcome": "dropped",
-                "reason": "loss", "distance": D23}),
-        approx({"kind": "msg", "type": "target", "src": "target", "dst": 2, "seq": 6, "t_sent": 0.25,
-                "outcome": "dropped", "reason": "blackout", "distance": math.sqrt(1.25)}),
-    ]
+    phi, target = rig.records("sent")
+    assert (phi["dst"], phi["due"], phi["reason"]) == ([2], [None], ["loss"]) and phi["distance"] == [pytest.approx(D23)]
+    assert (target["dst"], target["due"], target["reason"]) == ([1, 2, 3], [0.25, None, 0.25], [None, "blackout", None])
+    assert target["distance"][1] == pytest.approx(math.sqrt(1.25))
     assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(1), rig.keys.target_in(3)]
     assert rig.world.dropped == {"loss": 1, "blackout": 1}
-
-
-def test_a_copy_with_no_place_is_dropped_with_no_distance(rig: Rig) -> None:
-    rig.world.relay.remove_agent(3)  # the medium cannot place agent 3 (it never reported a pose)
-    rig.phi(3, 0, 0.0)
-    assert rig.records("msg") == [{"kind": "msg", "type": "phi", "src": 3, "dst": d, "seq": 0, "t_sent": 0.0,
-                                   "outcome": "dropped", "reason": "no_pose", "distance": None} for d in (1, 2)]
-    assert rig.world.dropped == {"no_pose": 2}
 
 
 def test_an_infinite_distance_is_recorded_as_none(rig: Rig) -> None:
     rig.pose(1, 0.5, (-1e308, 0.0, 0.0))
     rig.target(0, 0.5, p=(1e308, 0.0, 0.0))
-    [first, *_] = rig.records("msg")
-    assert first["dst"] == 1 and first["distance"] is None and first["outcome"] == "delivered"
+    [sent] = rig.records("sent")
+    assert sent["dst"][0] == 1 and sent["distance"][0] is None and sent["reason"][0] is None
 
 
 def test_a_duplicated_copy_keeps_its_facts_for_both_deliveries(rig: Rig) -> None:
     rig.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "link": [2, 3], "id": "d"}})
     rig.at_time(0.5)
-    rig.phi(2, 1, 0.5)
-    msgs = rig.records("msg", src=2)
-    assert len(msgs) == 2 and all(r["distance"] == pytest.approx(D23) and r["t_sent"] == 0.5 for r in msgs)
-    assert rig.world.meta == {}  # nothing left over once both copies are out
-    assert rig.deliveries() == [(rig.keys.phi_in(3), rig.deliveries()[0][1])] * 2
+    payload = rig.phi(2, 1, 0.5)
+    [sent] = rig.records("sent")
+    assert sent["dst"] == [3, 3] and sent["due"] == [0.5, 0.5] and sent["distance"] == [pytest.approx(D23)] * 2
+    # Both copies are due at once: one put carries both, and one out record lists both.
+    assert rig.deliveries() == [(rig.keys.phi_in(3), payload + payload)]
+    assert rig.outs() == [(2, 1, 3, 0.5, 0.5), (2, 1, 3, 0.5, 0.5)]
 
 
 def test_a_repeated_sequence_number_keeps_every_copys_distance(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.25")
-    r.lock.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
-    r.lock.at(0.5, lambda: r.phi(2, 5, 0.5))  # two copies to agent 3 at 0.75
-    r.lock.at(0.625, lambda: r.phi(2, 5, 0.625))  # the same seq again (a sender that repeats): two more at 0.875
+    r.inbox.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
+    r.inbox.at(0.5, lambda: r.phi(2, 5, 0.5))  # two copies to agent 3 at 0.75
+    r.inbox.at(0.625, lambda: r.phi(2, 5, 0.625))  # the same seq again (a sender that repeats): two more at 0.875
     r.run()
-    delivered = r.records("msg", outcome="delivered")
-    assert [m["t_delivered"] for m in delivered] == [0.75, 0.75, 0.875, 0.875]
-    assert all(m["distance"] == pytest.approx(D23) for m in delivered)
-    assert r.world.meta == {}
+    assert [(seq, due, t) for _, seq, _, due, t in r.outs()] == [(5, 0.75, 0.75)] * 2 + [(5, 0.875, 0.875)] * 2
+    assert [s["distance"] for s in r.records("sent")] == [[pytest.approx(D23)] * 2] * 2
 
 
 def test_the_stopping_world_ignores_a_phi(rig: Rig) -> None:
@@ -387,19 +405,20 @@ def test_the_stopping_world_ignores_a_phi(rig: Rig) -> None:
 
 def test_malformed_input_is_counted_and_changes_nothing(rig: Rig) -> None:
     rig.phi(3, 0, 0.0, key_src=2)  # agent 3's message on agent 2's key
-    rig.session.put(rig.keys.pose_out(2), M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
-    rig.session.put(rig.keys.pose_out(1), b"\x00not msgpack")
-    rig.session.put(rig.keys.target_out, M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
-    rig.session.put(rig.keys.prefix + "/agent/x/phi", M.encode(M.PhiMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
-    assert sum(rig.node.malformed.values()) == 5 and len(rig.events("malformed")) == 5
-    assert rig.records("sent") == [] and rig.records("msg") == [] and rig.deliveries() == []
+    rig.put(rig.keys.tick_out(2), M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    rig.put(rig.keys.tick_out(1), b"\x00not msgpack")
+    rig.put(rig.keys.tick_out(1), M.encode(M.PhiMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))  # a phi is not a tick
+    rig.put(rig.keys.target_out, M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    rig.put(rig.keys.prefix + "/agent/x/tick", M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
+    assert sum(rig.node.malformed.values()) == 6 and len(rig.events("malformed")) == 6
+    assert rig.records("sent") == [] and rig.records("out") == [] and rig.deliveries() == []
     assert rig.world.relay.pose(1) == (-1.0, 2.0, 0.0) and rig.world.relay.pose(2) == (1.0, 2.0, -0.5)
     rig.phi(2, 1, 0.0)  # a good one still goes through
     assert rig.records("sent")[0]["range"] == [1]
 
 
 def test_the_world_declares_one_output_per_agent_and_kind(rig: Rig) -> None:
-    assert {k for k, _ in rig.session.subscribers} == {rig.keys.pose_out_all, rig.keys.phi_out_all, rig.keys.target_out}
+    assert {k for k, _ in rig.session.subscribers} == {rig.keys.tick_out_all, rig.keys.target_out}
     assert set(rig.world.out) == {(kind, j) for kind in ("phi", "target") for j in (1, 2, 3)}
     for (kind, j), pub in rig.world.out.items():
         assert pub.key == (rig.keys.phi_in(j) if kind == "phi" else rig.keys.target_in(j))  # type: ignore[attr-defined]
@@ -418,7 +437,7 @@ def test_faults_are_applied_and_cleared_on_request(rig: Rig) -> None:
         "kind": "event", "t": 0.75, "source": "world", "event": "fault_applied", "id": "f1",
         "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"},
     }]
-    assert rig.world.relay.comm_range == 5.0 and rig.lock.notified == 1
+    assert rig.world.relay.comm_range == 5.0 and rig.inbox.items == deque([("", b"")])  # the loop is woken
     rig.phi(1, 0, 0.75)
     assert rig.records("sent")[0]["range"] == []
 
@@ -429,7 +448,7 @@ def test_faults_are_applied_and_cleared_on_request(rig: Rig) -> None:
         "kind": "event", "t": 1.0, "source": "world", "event": "fault_cleared", "id": "f1",
         "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"}, "why": "requested",
     }]
-    assert rig.world.relay.comm_range == 1.5 and rig.lock.notified == 3  # apply, phi, clear
+    assert rig.world.relay.comm_range == 1.5
 
 
 def test_bad_fault_requests_are_answered_not_raised(rig: Rig) -> None:
@@ -448,90 +467,113 @@ def test_bad_fault_requests_are_answered_not_raised(rig: Rig) -> None:
 def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
     payloads: dict[str, bytes] = {}
-    r.lock.at(0.5, lambda: payloads.update(a=r.phi(2, 1, 0.5)))
-    r.lock.at(0.625, lambda: payloads.update(b=r.phi(3, 2, 0.625)))
+    r.inbox.at(0.5, lambda: payloads.update(a=r.phi(2, 1, 0.5)))
+    r.inbox.at(0.625, lambda: payloads.update(b=r.phi(3, 2, 0.625)))
     r.run()
     assert r.deliveries() == [
         (r.keys.phi_in(1), payloads["a"]), (r.keys.phi_in(3), payloads["a"]),  # due at 0.75
         (r.keys.phi_in(1), payloads["b"]), (r.keys.phi_in(2), payloads["b"]),  # due at 0.875
     ]
-    delivered = r.records("msg", outcome="delivered")
-    assert [(m["src"], m["dst"], m["t_delivered"]) for m in delivered] == [
-        (2, 1, 0.75), (2, 3, 0.75), (3, 1, 0.875), (3, 2, 0.875)]
-    assert all(m["delay"] == pytest.approx(0.25) and m["overhead"] == 0.0 for m in delivered)
-    assert delivered[0]["latency"] == pytest.approx(0.25) and delivered[0]["distance"] == pytest.approx(D12)
+    assert r.outs() == [(2, 1, 1, 0.75, 0.75), (2, 1, 3, 0.75, 0.75), (3, 2, 1, 0.875, 0.875), (3, 2, 2, 0.875, 0.875)]
+    assert [s["due"] for s in r.records("sent")] == [[0.75, 0.75], [0.875, 0.875]]
+    assert r.records("sent")[0]["distance"][0] == pytest.approx(D12)
     assert r.node.stop_reason == "duration reached"
     assert r.world.counts == {"sent": 2, "delivered": 4}
-    assert r.world.meta == {}  # no bookkeeping left behind for copies that are out
     # Last on every agent's key, behind its copies: the world's end of input (the agents drain until it).
     last = {k: p for k, p in r.session.published if k.endswith("/phi")}
     assert sorted(last) == [r.keys.phi_in(j) for j in (1, 2, 3)]
     assert all(is_end(p) and M.decode(p).src == "world" for p in last.values())
 
 
+def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
+    payloads: dict[int, bytes] = {}
+    r.inbox.at(0.5, lambda: (payloads.update({2: r.phi(2, 4, 0.5)}), payloads.update({3: r.phi(3, 4, 0.5)})))
+    r.run()
+    # Due together at 0.75: agent 1 gets both in one put, in due (then arrival) order; one out record per put.
+    assert r.deliveries() == [(r.keys.phi_in(1), payloads[2] + payloads[3]), (r.keys.phi_in(3), payloads[2]),
+                              (r.keys.phi_in(2), payloads[3])]
+    assert [(o["dst"], o["src"]) for o in r.records("out")] == [(1, [2, 3]), (3, [2]), (2, [3])]
+    assert [m.src for m in M.decode_batch(r.deliveries()[0][1])] == [2, 3]  # type: ignore[union-attr]
+
+
+def test_a_batch_is_split_at_the_batch_limit(rig: Rig, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(M, "MAX_BATCH", 2)
+    rig.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}})
+    rig.fault({"op": "apply", "fault": {"kind": "range", "d": 5.0, "id": "r"}})
+    rig.at_time(0.5)
+    rig.world.until = 0.0  # hold the copies (nothing is published by the callbacks) ...
+    rig.phi(2, 1, 0.5)
+    rig.phi(3, 1, 0.5)
+    rig.world.until = UNTIL  # ... then publish them in one pass: four copies to agent 1, two per put
+    rig.world._publish_due(0.5)
+    assert [(k, len(M.decode_batch(p))) for k, p in rig.deliveries() if k == rig.keys.phi_in(1)] == [
+        (rig.keys.phi_in(1), 2), (rig.keys.phi_in(1), 2)]
+
+
 def test_the_loop_sleeps_until_the_next_copy_or_clear_and_never_longer_than_the_status_period(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.5", "law.d=5.0")
-    r.lock.at(0.125, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 0.0, "for": 1.0, "id": "f"}}))
-    r.lock.at(0.25, lambda: r.phi(1, 0, 0.25))  # copies due at 0.75
+    r.inbox.at(0.125, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 0.0, "for": 1.0, "id": "f"}}))
+    r.inbox.at(0.25, lambda: r.phi(1, 0, 0.25))  # copies due at 0.75
     r.run()
     # Wall seconds: idle (woken at 0.125 by the fault); until the clear at 1.125, but woken at 0.25 by the
     # phi; until the copies at 0.75 (before the clear); until the clear; idle again.
-    assert r.lock.waits[:5] == [STATUS_PERIOD, STATUS_PERIOD, 0.25, 0.1875, STATUS_PERIOD]
-    assert all(0.0 <= w <= STATUS_PERIOD for w in r.lock.waits)
-    assert [m["t_delivered"] for m in r.records("msg")] == [0.75, 0.75]
+    assert r.inbox.waits[:5] == [STATUS_PERIOD, STATUS_PERIOD, 0.25, 0.1875, STATUS_PERIOD]
+    assert all(0.0 <= w <= STATUS_PERIOD for w in r.inbox.waits)
+    assert [t for *_, t in r.outs()] == [0.75, 0.75]
     assert [e["t"] for e in r.events("fault_cleared")] == [1.125]
 
 
 def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
-    r.lock.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75
-    r.lock.at(0.5625, lambda: (r.phi(3, 1, 0.5625), setattr(r.session, "put_cost", 0.0625)))  # due at 0.8125
+    r.inbox.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75
+    r.inbox.at(0.5625, lambda: (r.phi(3, 1, 0.5625), setattr(r.session, "put_cost", 0.0625)))  # due at 0.8125
     r.run()
     # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue.
-    overheads = [m["overhead"] for m in r.records("msg")]
+    overheads = [t - due for *_, due, t in r.outs()]
     assert overheads == [0.125, 0.25, 0.4375, 0.5625]
     assert r.statuses()[-1]["lag"] == 0.5625  # how far behind the latest copy went out, for the status line
     assert r.statuses()[-1]["put_wait"] == 4 * 0.0625  # wall s in put: the back-pressure of a full queue
-    assert 0.0 in r.lock.waits and all(w >= 0.0 for w in r.lock.waits)
+    assert 0.0 in r.inbox.waits and all(w >= 0.0 for w in r.inbox.waits)
 
 
 def test_copies_due_by_the_end_of_the_grace_are_delivered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.25")
-    r.lock.at(2.25, lambda: r.phi(2, 1, 2.25))  # due at 2.5: the last moment
-    r.lock.at(2.375, lambda: r.phi(2, 2, 2.375))  # due at 2.625: after it
+    r.inbox.at(2.25, lambda: r.phi(2, 1, 2.25))  # due at 2.5: the last moment
+    r.inbox.at(2.375, lambda: r.phi(2, 2, 2.375))  # due at 2.625: after it
     r.run()
-    assert [(m["seq"], m["outcome"]) for m in r.records("msg")] == [(1, "delivered"), (2, "in_flight")]
-    assert r.records("msg")[0]["t_delivered"] == UNTIL
+    assert r.outs() == [(2, 1, 3, UNTIL, UNTIL)]
+    [in_flight] = r.records("in_flight")
+    assert (in_flight["type"], in_flight["src"], in_flight["seq"], in_flight["dst"]) == ("phi", [2], [2], [3])
 
 
 def test_a_fault_is_cleared_when_its_duration_is_over(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch)
-    r.lock.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "isolate", "agent": 2, "for": 0.375, "id": "i"}}))
-    r.lock.at(0.5, lambda: r.phi(2, 0, 0.5))
-    r.lock.at(0.75, lambda: r.phi(2, 1, 0.75))
+    r.inbox.at(0.25, lambda: r.fault({"op": "apply", "fault": {"kind": "isolate", "agent": 2, "for": 0.375, "id": "i"}}))
+    r.inbox.at(0.5, lambda: r.phi(2, 0, 0.5))
+    r.inbox.at(0.75, lambda: r.phi(2, 1, 0.75))
     r.run()
     [cleared] = r.events("fault_cleared")
     assert (cleared["t"], cleared["id"], cleared["why"]) == (0.625, "i", "duration over")
     assert cleared["fault"] == {"kind": "isolate", "agent": 2, "for": 0.375, "id": "i"}
-    assert [(m["seq"], m["outcome"], m.get("reason")) for m in r.records("msg")] == [
-        (0, "dropped", "partition"), (1, "delivered", None)]
+    assert [s["reason"] for s in r.records("sent")] == [["partition"], [None]]
+    assert [seq for _, seq, *_ in r.outs()] == [1]
     assert r.world.faults.active == {}
-    assert r.lock.waits[1] == pytest.approx(0.375 / SCALE)  # from 0.25 it slept exactly until the clear
+    assert r.inbox.waits[1] == pytest.approx(0.375 / SCALE)  # from 0.25 it slept exactly until the clear
 
 
 def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=5.0")
-    r.lock.at(0.5, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
-    r.lock.at(0.75, lambda: r.phi(3, 9, 0.75))  # two copies to agent 2, due at 5.75: after the end
-    r.lock.at(1.0, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 1.0, "link": [2, 3], "id": "l"}}))
-    r.lock.at(1.25, lambda: r.phi(2, 3, 1.25))
+    r.inbox.at(0.5, lambda: r.fault({"op": "apply", "fault": {"kind": "duplicate", "p": 1.0, "id": "d"}}))
+    r.inbox.at(0.75, lambda: r.phi(3, 9, 0.75))  # two copies to agent 2, due at 5.75: after the end
+    r.inbox.at(1.0, lambda: r.fault({"op": "apply", "fault": {"kind": "loss", "p": 1.0, "link": [2, 3], "id": "l"}}))
+    r.inbox.at(1.25, lambda: r.phi(2, 3, 1.25))
     r.run()
-    in_flight = r.records("msg", outcome="in_flight")
-    assert [approx(m) for m in in_flight] == [approx({
-        "kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 9, "t_sent": 0.75, "outcome": "in_flight",
-        "delay": 5.0, "distance": D23})] * 2
+    [in_flight] = r.records("in_flight")
+    assert in_flight == {"kind": "in_flight", "type": "phi", "t": in_flight["t"], "dst": [2, 2], "src": [3, 3],
+                         "seq": [9, 9], "due": [5.75, 5.75]}
     statuses = r.statuses()
     idle = {"lag": 0.0, "input_lag": 0.0, "put_wait": 0.0}
     assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, **idle}
@@ -539,7 +581,7 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
     assert final == {"t": final["t"], "delivered": 0, "sent": 2, "dropped": {"loss": 1}, "in_flight": 2, **idle}
     assert UNTIL < final["t"] <= UNTIL + STATUS_PERIOD * SCALE
     # While running: at the start, then at the first wake-up at least STATUS_PERIOD wall seconds after the last.
-    assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25]
+    assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25, 3.25]  # the last while draining
     assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2, **idle}
 
 
@@ -547,7 +589,7 @@ def test_the_loop_stops_at_once_when_told(tmp_path: Path, monkeypatch: pytest.Mo
     r = make_rig(tmp_path, monkeypatch)
     r.node.stop("launcher said stop")
     r.run()
-    assert r.lock.waits == [] and r.node.stop_reason == "launcher said stop"
+    assert r.inbox.waits == [] and r.node.stop_reason == "launcher said stop"
     assert len(r.statuses()) == 1
 
 
@@ -590,7 +632,7 @@ def test_the_link_model_comes_from_the_network_section(tmp_path: Path, monkeypat
         for k in range(16):
             world.phi(2, k, 0.0)
     assert again.node.records == r.node.records  # one seed, one network
-    assert {m["outcome"] for m in r.records("msg")} == {"dropped"}  # none due yet: only the losses are recorded
+    assert r.records("out") == []  # none due yet
 
 
 def test_the_command_line(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
@@ -619,12 +661,12 @@ def test_a_world_behind_at_the_end_drains_what_still_reaches_it(tmp_path: Path, 
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.1")
     # A loaded world hears the agents' last ticks after the end: each is relayed and recorded, its
     # copies (due after the end) left in flight; the loop stops once input has been quiet for QUIET.
-    r.lock.at(UNTIL + 0.25, lambda: r.phi(2, 100, 1.9))
-    r.lock.at(UNTIL + 0.5, lambda: r.phi(3, 100, 1.95))
+    r.inbox.at(UNTIL + 0.25, lambda: r.phi(2, 100, 1.9))
+    r.inbox.at(UNTIL + 0.5, lambda: r.phi(3, 100, 1.95))
     r.run()
     assert [(s["src"], s["seq"], s["t_recv"]) for s in r.records("sent")] == [(2, 100, UNTIL + 0.25), (3, 100, UNTIL + 0.5)]
     assert r.statuses()[-1]["input_lag"] == UNTIL + 0.5 - 1.95  # the last phi reached the world this late
-    assert {(m["src"], m["outcome"]) for m in r.records("msg")} == {(2, "in_flight"), (3, "in_flight")}
+    assert {(src, dst) for i in r.records("in_flight") for src, dst in zip(i["src"], i["dst"])} == {(2, 3), (3, 2)}
     stop = r.node.stop_reason, r.wall.t - r.node.clock.wall_at(UNTIL + 0.5)
     assert stop[0] == "duration reached" and process.QUIET <= stop[1] <= process.QUIET * 1.5
 
@@ -633,7 +675,7 @@ def test_draining_ends_after_DRAIN_even_if_input_keeps_coming(tmp_path: Path, mo
     r = make_rig(tmp_path, monkeypatch)
     monkeypatch.setattr(process, "DRAIN", 0.5)
     for k in range(40):  # a message every 0.05 wall s after the end, for 1 wall s
-        r.lock.at(UNTIL + 0.1 * (k + 1), lambda k=k: r.phi(2, 200 + k, 1.9))
+        r.inbox.at(UNTIL + 0.1 * (k + 1), lambda k=k: r.phi(2, 200 + k, 1.9))
     r.run()
     sent_after = [s["t_recv"] for s in r.records("sent")]
     assert sent_after and max(sent_after) <= UNTIL + (0.5 + process.QUIET) * SCALE

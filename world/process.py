@@ -1,23 +1,24 @@
 """The world process: the radio medium between the agents, in real time.
 
-It subscribes to every agent's pose and phi^alpha and to the target's state,
-and drives :class:`world.relay.Relay` (range cutoff d plus the link model of
-:mod:`world.link`) with the simulated clock: each surviving copy is published
-to ``deliver/<j>/phi`` (or ``deliver/<j>/target``) when its delivery time
-comes.  Copies due at once are published from the receiving callback, without
-a thread hand-off; later ones by the scheduler loop.
+It subscribes to every agent's tick messages (pose and phi^alpha) and to the
+target's state, and drives :class:`world.relay.Relay` (range cutoff d plus
+the link model of :mod:`world.link`) with the simulated clock. Each message is
+decoded once; only its phi^alpha is forwarded, encoded once for all its
+copies. When copies come due they are published in batches, one Zenoh put per
+recipient carrying every copy due to it then, on ``deliver/<j>/phi`` (or
+``deliver/<j>/target``).
 
-``logs/world.jsonl`` records every message, with times in simulated seconds:
+One thread does the work. Zenoh's callbacks only hand the payload bytes to a
+queue; the loop takes every message waiting at once, stamps them with one
+receive time, relays them, and publishes what is due, then sleeps until the
+next copy or input. So a burst of ticks costs one pass, and their copies to
+one agent, due together, go out in one put.
 
-* ``{"kind": "sent", "type": "phi", "src", "seq", "t_sent", "t_recv", "range": [ids out of range]}``
-  once per message received from an agent (``t_sent`` is the agent's stamp);
-* ``{"kind": "msg", "type", "src", "dst", "seq", "t_sent", "outcome", ...}``
-  once per copy to a peer in range: ``"delivered"`` (with ``t_delivered``,
-  ``latency`` = t_delivered - t_sent, ``delay`` = the sampled link delay and
-  ``overhead`` = how late the world published it beyond its due time),
-  ``"dropped"`` with a ``reason`` (loss, burst, range_loss, rate; partition
-  and blackout while such a fault holds), or
-  ``"in_flight"`` for copies still queued when the run stopped.
+``logs/world.jsonl`` is columnar: one ``sent`` record per message with the
+fate of each of its copies, one ``out`` record per publication, and one
+``in_flight`` record per kind for what was still queued at the end. The format
+is defined, and expanded back into one record per copy for the accounting and
+the analysis, in :mod:`swarm.worldlog`.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import queue
 import sys
 import threading
 import time
@@ -73,9 +75,10 @@ class World:
         for i, p in enumerate(sc.positions, 1):
             self.relay.update_pose(i, p, -math.inf)
         self.faults = NetworkFaults(self.relay, sc.comm_range)
-        self.lock = threading.Condition()
-        # copy -> (t_sent, distance, copies still queued: 2 for a duplicated copy)
-        self.meta: dict[tuple[str, Any, int, int], tuple[float, float, int]] = {}
+        # Input from Zenoh's callbacks: (key, payload), or ("", b"") to wake the loop (a fault changed its plans).
+        self.inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
+        self._waiting: list[tuple[str, bytes]] = []  # taken from the inbox by the loop's wait
+        self.lock = threading.Lock()  # the loop's pass against a fault request from the launcher
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
         self.dropped: dict[str, int] = {}
         # How far behind the world is, for the status: the latest copy's publish time beyond its due
@@ -95,10 +98,8 @@ class World:
         self.out = {("phi", j): node.publisher(keys.phi_in(j)) for j in range(1, n + 1)}
         self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
         self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
-        agent_of_pose = lambda key: keys.agent_of(key, "pose")  # noqa: E731
-        node.subscribe(keys.pose_out_all, "pose", self._on_pose, src_from_key=agent_of_pose)
-        node.subscribe(keys.phi_out_all, "phi", self._on_phi, src_from_key=lambda key: keys.agent_of(key, "phi"))
-        node.subscribe(keys.target_out, "target", self._on_target)
+        node.subscribe_raw(keys.tick_out_all, lambda key, payload: self.inbox.put((key, payload)))
+        node.subscribe_raw(keys.target_out, lambda key, payload: self.inbox.put((key, payload)))
         node.serve_faults("world", self._on_fault)
 
     # -- faults (the launcher's requests) ------------------------------------
@@ -113,7 +114,7 @@ class World:
                 fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
                 self.faults.apply(fault, now)
                 self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
-            self.lock.notify()
+            self.inbox.put(("", b""))  # wake the loop: a fault with a duration has a time to be cleared
             return {"ok": True, "t": now, "applied": fault.describe()}
 
     def _clear_due(self, now: float) -> None:
@@ -121,127 +122,132 @@ class World:
             fault = self.faults.clear(ident)
             self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="duration over")
 
-    # -- inputs (Zenoh callback threads) -----------------------------------
-    def _on_pose(self, msg: M.PoseMsg, key: str) -> None:
+    # -- inputs ---------------------------------------------------------------
+    def _take_inputs(self, now: float) -> None:
+        """Relay every message waiting, all stamped with one receive time (the world's now)."""
         if self.node.stopping.is_set():
+            return  # what arrives after the world stopped is not relayed (the accounting classifies it)
+        waiting, self._waiting = self._waiting, []
+        while True:
+            try:
+                waiting.append(self.inbox.get_nowait())
+            except queue.Empty:
+                break
+        if not any(key for key, _ in waiting):
             return
         self.last_input = time.monotonic()
-        with self.lock:
+        keys, node = self.node.keys, self.node
+        for key, payload in waiting:
+            if not key:
+                continue
+            if key == keys.target_out:
+                target = node.accept(key, payload, ("target",))
+                if target is not None:
+                    self._relay_target(target, now)
+                continue
+            msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
+            if msg is None:
+                continue
             self.relay.update_pose(msg.src, msg.p, msg.t)
+            if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
+                self._relay_phi(msg, now)
 
-    def _on_phi(self, msg: M.PhiMsg, key: str) -> None:
-        if self.node.stopping.is_set():
-            return  # the accounting classifies what arrives after the world stopped
-        self.last_input = time.monotonic()
-        now = self.node.now()
+    def _relay_phi(self, msg: M.TickMsg, now: float) -> None:
         self.input_lag = now - msg.t
-        payload = M.encode(msg)
-        with self.lock:
-            records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq)
-            self.counts["sent"] += 1
-            self.node.write(
-                {
-                    "kind": "sent",
-                    "type": "phi",
-                    "src": msg.src,
-                    "seq": msg.seq,
-                    "t_sent": msg.t,
-                    "t_recv": now,
-                    "range": [r.dst for r in records if r.reason == "range"],
-                }
-            )
-            self._account(records, msg.t)
-            self._publish_due(now)
-            self.lock.notify()
+        payload = M.encode(M.PhiMsg(msg.src, msg.seq, msg.t, msg.phi))  # all agents hear is its phi^alpha
+        self.counts["sent"] += 1
+        self._log_sent("phi", msg.src, msg.seq, msg.t, now, self.relay.send_phi(msg.src, payload, now, seq=msg.seq))
 
-    def _on_target(self, msg: M.TargetMsg, key: str) -> None:
-        if self.node.stopping.is_set():
-            return  # as for phi: what arrives after the world stopped is not relayed
-        self.last_input = time.monotonic()
-        now = self.node.now()
-        with self.lock:
-            self._account(self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p), msg.t)
-            self._publish_due(now)
-            self.lock.notify()
+    def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
+        records = self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p)
+        self._log_sent("target", msg.src, msg.seq, msg.t, now, records)
 
-    def _account(self, records: list[Record], t_sent: float) -> None:
+    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, records: list[Record]) -> None:
+        """One ``sent`` record for a message: the fate of every copy, as parallel arrays."""
+        out_of_range, dst, due, reason, distance = [], [], [], [], []
         for r in records:
-            if r.outcome == "delivered":
-                key = (r.kind, r.src, r.dst, r.seq)
-                self.meta[key] = (t_sent, r.distance, self.meta.get(key, (0.0, 0.0, 0))[2] + 1)
-            elif r.reason != "range":
-                self.dropped[r.reason or "?"] = self.dropped.get(r.reason or "?", 0) + 1
-                self.node.write(
-                    {
-                        "kind": "msg",
-                        "type": r.kind,
-                        "src": r.src,
-                        "dst": r.dst,
-                        "seq": r.seq,
-                        "t_sent": t_sent,
-                        "outcome": "dropped",
-                        "reason": r.reason,
-                        "distance": _finite_or_none(r.distance),
-                    }
-                )
+            if r.reason == "range":
+                out_of_range.append(r.dst)
+                continue
+            dst.append(r.dst)
+            due.append(r.delivery_time)
+            reason.append(r.reason)
+            distance.append(_finite_or_none(r.distance))
+            if r.reason is not None:
+                self.dropped[r.reason] = self.dropped.get(r.reason, 0) + 1
+        self.node.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
+                         "range": out_of_range, "dst": dst, "due": due, "reason": reason, "distance": distance})
 
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:
-        for d in self.relay.due(min(now, self.until)):  # copies due after the end stay in flight
-            before = time.perf_counter()
-            self.out[(d.kind, d.dst)].put(d.payload)
-            self.put_wait += time.perf_counter() - before
-            t_out = self.node.now()
-            self.lag = t_out - d.time
-            self.counts["delivered"] += 1
-            self.node.write(self._copy_record(d, "delivered", t_out))
+        """Publish every copy due by ``now``: one put per recipient (at most MAX_BATCH copies each),
+        in due order per recipient, and one ``out`` record per put."""
+        due = self.relay.due(min(now, self.until))  # copies due after the end stay in flight
+        if not due:
+            return
+        batches: dict[tuple[str, int], list[Delivery]] = {}
+        for d in due:
+            batches.setdefault((d.kind, d.dst), []).append(d)
+        for (kind, dst), copies in batches.items():
+            for first in range(0, len(copies), M.MAX_BATCH):
+                part = copies[first:first + M.MAX_BATCH]
+                before = time.perf_counter()
+                self.out[(kind, dst)].put(part[0].payload if len(part) == 1 else b"".join(d.payload for d in part))
+                self.put_wait += time.perf_counter() - before
+                t_out = self.node.now()
+                self.lag = t_out - part[0].time  # the earliest due copy of the batch is the latest
+                self.counts["delivered"] += len(part)
+                self.node.write({"kind": "out", "type": kind, "dst": dst, "t": t_out, "src": [d.src for d in part],
+                                 "seq": [d.seq for d in part], "due": [d.time for d in part]})
 
-    def _copy_record(self, d: Delivery, outcome: str, t_out: float | None = None) -> dict[str, Any]:
-        key = (d.kind, d.src, d.dst, d.seq)
-        t_sent, distance, queued = self.meta.pop(key, (d.send_time, float("nan"), 1))
-        if queued > 1:  # the other copy of a duplicated message is still queued: it needs the same facts
-            self.meta[key] = (t_sent, distance, queued - 1)
-        rec: dict[str, Any] = {
-            "kind": "msg",
-            "type": d.kind,
-            "src": d.src,
-            "dst": d.dst,
-            "seq": d.seq,
-            "t_sent": t_sent,
-            "outcome": outcome,
-            "delay": d.time - d.send_time,
-            "distance": _finite_or_none(distance),
-        }
-        if t_out is not None:
-            rec.update(t_delivered=t_out, latency=t_out - t_sent, overhead=t_out - d.time)
-        return rec
+    def _log_in_flight(self, now: float) -> None:
+        """What was still queued when the world stopped: one ``in_flight`` record per kind."""
+        queued = self.relay.in_flight()
+        for kind in ("phi", "target"):
+            part = [d for d in queued if d.kind == kind]
+            if part:
+                self.node.write({"kind": "in_flight", "type": kind, "t": now, "dst": [d.dst for d in part],
+                                 "src": [d.src for d in part], "seq": [d.seq for d in part],
+                                 "due": [d.time for d in part]})
+
+    def step(self) -> float:
+        """One pass of the loop: clear the faults due, relay the waiting input, publish the copies due.
+        Returns the sim time the pass ran at."""
+        with self.lock:
+            now = self.node.now()
+            self._clear_due(now)
+            self._take_inputs(now)
+            self._publish_due(self.node.now())
+            return now
+
+    def _wait(self, timeout: float) -> None:
+        """Sleep until input arrives or ``timeout`` wall seconds pass."""
+        try:
+            self._waiting.append(self.inbox.get(timeout=timeout))
+        except queue.Empty:
+            pass
 
     def _loop(self) -> None:
         assert self.node.clock is not None
         clock, until = self.node.clock, self.until
         next_status = 0.0
+        while not self.node.stopping.is_set():
+            now = self.step()
+            if time.monotonic() >= next_status:
+                self._publish_status(now)
+                next_status = time.monotonic() + STATUS_PERIOD
+            if now > until:  # draining: nothing more is due, only wait for the input to go quiet
+                quiet = time.monotonic() - self.last_input
+                if quiet >= QUIET or (now - until) / clock.scale > DRAIN:
+                    self.node.stop("duration reached")
+                    break
+                self._wait(QUIET / 2)
+                continue
+            times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
+            wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
+            self._wait(min(max(wait, 0.0), STATUS_PERIOD))
         with self.lock:
-            while not self.node.stopping.is_set():
-                now = clock.now()
-                draining = now > until
-                if draining:
-                    quiet = time.monotonic() - self.last_input
-                    if quiet >= QUIET or (now - until) / clock.scale > DRAIN:
-                        self.node.stop("duration reached")
-                        break
-                self._clear_due(now)
-                self._publish_due(now)
-                if time.monotonic() >= next_status:
-                    self._publish_status(now)
-                    next_status = time.monotonic() + STATUS_PERIOD
-                if draining:  # nothing more is due: only wait for the input to go quiet
-                    self.lock.wait(QUIET / 2)
-                    continue
-                times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
-                wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
-                self.lock.wait(min(max(wait, 0.0), STATUS_PERIOD))
-            for d in self.relay.in_flight():
-                self.node.write(self._copy_record(d, "in_flight"))
+            self._log_in_flight(clock.now())
             self._publish_status(clock.now())
             # Behind every agent's last copy on its key (one link, in order): the end of its input.
             end = M.encode(M.StopMsg(src="world", seq=0, t=clock.now()))

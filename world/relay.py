@@ -17,8 +17,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
-from typing import Literal, TypeAlias
+from typing import Literal, NamedTuple, TypeAlias
 
 from swarm.messages import decode
 from world.link import LinkModel, Node
@@ -30,8 +29,7 @@ Outcome: TypeAlias = Literal["delivered", "dropped"]
 Point: TypeAlias = tuple[float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
-class Record:
+class Record(NamedTuple):
     """The relay's decision about one copy, for the log.
 
     Attributes
@@ -75,8 +73,7 @@ class Record:
     duplicate: bool = False
 
 
-@dataclass(frozen=True, slots=True)
-class Delivery:
+class Delivery(NamedTuple):
     """A copy to hand to ``dst`` at ``time``.
 
     Attributes

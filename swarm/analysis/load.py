@@ -10,10 +10,12 @@ used meanwhile).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from swarm import worldlog
 from swarm.data import RunData
 from swarm.logfile import iter_jsonl
 from swarm.overload import Overload, assess
@@ -45,9 +47,10 @@ def run_overload(data: RunData) -> Overload | None:
                   cores=_number(load.get("available_cores")), aligned=sc["time"].get("phase", "aligned") == "aligned")
 
 
-def _world_sent(data: RunData) -> list[dict[str, Any]]:
+def _world_sent(data: RunData) -> list[Mapping[str, Any]]:
+    """The phi messages the world heard (target states are stamped by another clock, at another rate)."""
     path = data.path / "logs" / "world.jsonl"
-    return [r for r in iter_jsonl(path) if r.get("kind") == "sent"] if path.exists() else []
+    return worldlog.sent_records(iter_jsonl(path), "phi") if path.exists() else []
 
 
 def _number(x: Any) -> float | None:

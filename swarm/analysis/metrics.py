@@ -42,13 +42,15 @@ Barrier violations
     From the tick records' ``violation`` lists: a pair (i, j) is in violation
     at a moment if either agent's latest tick listed the other.  Each entry
     into violation is one event.
-Network (emulated runs, from ``logs/world.jsonl`` ``msg`` records)
+Network (emulated runs, from ``logs/world.jsonl`` read per copy)
     Per message type (``phi`` between agents, ``target`` from the target) and
-    overall: copies delivered, dropped (by reason) and in flight at the stop;
+    overall, as :func:`swarm.worldlog.delivery` counts them (the definition
+    ``swarm check`` prints too): copies delivered, duplicates, dropped (by
+    reason) and in flight at the stop, each copy once by its best outcome;
     delivery ratio = delivered / (delivered + dropped) (copies to peers out of
-    range d are not offered, so never count); latency (t_delivered - t_sent,
-    simulated seconds) percentiles over delivered copies, leaving out those
-    delivered before the start epoch (t_delivered < 0).
+    range d are not offered, copies in flight never decided, so neither
+    counts); latency (t_delivered - t_sent, simulated seconds) percentiles over
+    every delivery, leaving out those before the start epoch (t_delivered < 0).
 Control loop (emulated runs)
     Achieved rate = (ticks - 1) / (last tick - first tick) in ticks per
     simulated second, against the nominal ``time.control_rate``; the tick
@@ -64,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import worldlog
 from swarm.data import RunData
 
 DEFAULT_TOL = 0.01  # m
@@ -87,7 +90,7 @@ SUMMARY_FIELDS: dict[str, tuple[str, str, str]] = {
     "min_pseudo": ("min pseudo-distance", "", "smallest ||phi_i - phi_j|| over all pairs and times"),
     "min_pseudo_pair": ("min pseudo-distance pair", "", "the pair i-j at the smallest pseudo-distance"),
     "barrier_violations": ("barrier violations", "", "entries into the barrier (pseudo-distance <= delta within range), all pairs"),
-    "delivery_ratio": ("delivery ratio", "", "agent-to-agent (phi) copies delivered / (delivered + dropped)"),
+    "delivery_ratio": ("delivery ratio", "", "agent-to-agent (phi) copies delivered / (delivered + dropped), each once"),
     "latency_p50": ("latency p50", "s", "agent-to-agent latency, median"),
     "latency_p99": ("latency p99", "s", "agent-to-agent latency, 99th percentile"),
     "dropped": ("copies dropped", "", "agent-to-agent copies dropped by the link model"),
@@ -350,12 +353,14 @@ def percentile(x: Sequence[float] | np.ndarray, q: float) -> float | None:
 
 
 def message_stats(messages: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
-    """Delivery, drops and latency of world ``msg`` records, overall and per type.
+    """Delivery, drops and latency of the world's copies (``msg`` records), overall and per type.
 
     Returns {"all": stats, "by_type": {type: stats}} where stats is
-    {"copies", "delivered", "dropped", "in_flight", "delivery_ratio",
-    "dropped_by_reason": {reason: n}, "latency_p50", "latency_p99",
-    "latency_mean", "latency_max"}.
+    {"copies", "delivered", "duplicates", "dropped", "in_flight",
+    "malformed", "delivery_ratio", "dropped_by_reason": {reason: n},
+    "latency_p50", "latency_p99", "latency_mean", "latency_max"}, the counts
+    and the latency sample of :func:`swarm.worldlog.delivery` ("copies":
+    delivered + dropped + in flight, each copy once).
     """
     groups: dict[str, list[Mapping[str, Any]]] = {}
     everything: list[Mapping[str, Any]] = []
@@ -368,29 +373,17 @@ def message_stats(messages: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 
 
 def _msg_group(msgs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
-    delivered = [m for m in msgs if m.get("outcome") == "delivered"]
-    dropped = [m for m in msgs if m.get("outcome") == "dropped"]
-    in_flight = sum(1 for m in msgs if m.get("outcome") == "in_flight")
-    reasons: dict[str, int] = {}
-    for m in dropped:
-        r = str(m.get("reason") or "unknown")
-        reasons[r] = reasons.get(r, 0) + 1
-    lat = np.array(
-        [
-            m["latency"]
-            for m in delivered
-            if isinstance(m.get("latency"), (int, float)) and (m.get("t_delivered") or 0.0) >= 0.0
-        ],
-        dtype=float,
-    )
-    offered = len(delivered) + len(dropped)
+    d = worldlog.delivery(msgs)
+    lat = np.array(d.latency, dtype=float)
     return {
-        "copies": len(msgs),
-        "delivered": len(delivered),
-        "dropped": len(dropped),
-        "in_flight": in_flight,
-        "delivery_ratio": len(delivered) / offered if offered else None,
-        "dropped_by_reason": dict(sorted(reasons.items())),
+        "copies": d.copies,
+        "delivered": d.delivered,
+        "duplicates": d.duplicates,
+        "dropped": d.dropped_total,
+        "in_flight": d.in_flight,
+        "malformed": d.malformed,
+        "delivery_ratio": d.ratio,
+        "dropped_by_reason": dict(sorted(d.dropped.items())),
         "latency_p50": percentile(lat, 50),
         "latency_p99": percentile(lat, 99),
         "latency_mean": float(np.mean(lat)) if len(lat) else None,

@@ -334,13 +334,16 @@ def render_html(
         net_rows = []
         for typ, st in [("all", net["all"]), *net["by_type"].items()]:
             reasons = ", ".join(f"{r}: {n}" for r, n in st["dropped_by_reason"].items()) or "-"
-            net_rows.append([typ, st["copies"], st["delivered"], st["dropped"], st["in_flight"],
+            net_rows.append([typ, st["copies"], st["delivered"], st.get("duplicates", 0), st["dropped"], st["in_flight"],
                              format_value(st["delivery_ratio"]), format_value(st["latency_p50"]),
                              format_value(st["latency_p99"]), format_value(st["latency_max"]), reasons])
-        parts.append(html_table(["messages", "copies", "delivered", "dropped", "in flight", "delivery ratio",
-                             "latency p50 (s)", "latency p99 (s)", "latency max (s)", "dropped by reason"],
-                            net_rows, table_id="network"))
-        parts.append("<p>Copies to peers out of range d are never offered, so they count neither as delivered nor as dropped.</p>")
+        parts.append(html_table(["messages", "copies", "delivered", "duplicates", "dropped", "in flight",
+                                 "delivery ratio", "latency p50 (s)", "latency p99 (s)", "latency max (s)",
+                                 "dropped by reason"],
+                                net_rows, table_id="network"))
+        parts.append("<p>Each copy counts once (a duplicate is no second delivery); the delivery ratio is delivered / "
+                     "(delivered + dropped): copies to peers out of range d were never offered and copies still in "
+                     "flight at the end never decided, so neither counts.</p>")
     loop = metrics.get("loop")
     if loop is not None:
         parts.append("<h2>Control loop</h2>")
