@@ -2,7 +2,10 @@
 
 Receives on ``deliver/<i>/phi`` (neighbours' phi^alpha, relayed by the world
 in batches: every copy due at one instant in one payload) and
-``deliver/<i>/target``; every control tick it publishes one message on
+``deliver/<i>/target``. Both wait in Zenoh's own queues and are taken in at
+each tick, as a sampled controller reads its inputs: no thread wakes per
+message, and a copy's receive time is the tick that took it in. Every
+control tick the agent publishes one message on
 ``agent/<i>/tick``, its pose (for the world's range check) with its phi^alpha
 (which alone the world forwards), and writes one ``tick`` record.
 """
@@ -29,6 +32,7 @@ from swarm.transport import options_from_args
 
 log = logging.getLogger("agent")
 DRAIN = 25.0  # wall s at most after the last tick (a world behind drains for up to 20 s)
+POLL = 0.01  # wall s between looks at the input while draining
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,8 +65,8 @@ class AgentProcess:
         self.core = AgentCore(node.ident, node.scenario, position)  # type: ignore[arg-type]
         self.rate = float(node.scenario.raw["time"]["control_rate"])
         self.faults: dict[str, tuple[F.Fault, float]] = {}  # id -> (fault, applied at)
-        # Zenoh callbacks run on Zenoh's threads: hand messages to the tick through a queue.
-        # (kind, message, arrival time) or ("fault", request, reply callback).
+        # Fault requests and the world's token come on Zenoh's threads: handed to the tick through a queue,
+        # ("fault", request, reply callback) or ("end", None, None).
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.world_gone = False  # its liveliness token went: no more input will come
 
@@ -71,25 +75,24 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        node.subscribe_batches(node.keys.phi_in(i), ("phi", "stop"), self._on_phis)
+        self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
+        self.target_sub = node.subscribe_polled(node.keys.target_in(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
-        node.subscribe_batches(node.keys.target_in(i), "target", self._on_targets)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault)
 
-    def _on_phis(self, msgs: list[M.PhiMsg | M.StopMsg], key: str) -> None:
-        """One batch from the world: one inbox entry. The world's ``stop`` on this key follows
-        its last copy (one link, in order): the end of the input."""
-        phis = [m for m in msgs if m.kind == "phi"]
-        if phis:
-            self.inbox.put(("phi", phis, self.node.now()))
-        if len(phis) < len(msgs):
-            self.inbox.put(("end", None, None))
-
-    def _on_targets(self, msgs: list[M.TargetMsg], key: str) -> None:
-        now = self.node.now()
-        for msg in msgs:
-            self.inbox.put(("target", msg, now))
+    def _take_input(self, now: float) -> bool:
+        """Take in every copy waiting, received at ``now`` (read just before); True if the world's end of input was
+        among them (its ``stop`` on the phi key follows its last copy: one link, in order)."""
+        for msg in self.node.take_batches(self.target_sub, ("target",)):
+            self.core.on_target(msg, now)
+        ended = False
+        for msg in self.node.take_batches(self.phi_sub, ("phi", "stop")):
+            if msg.kind == "phi":
+                self.core.on_phi(msg, now)
+            else:
+                ended = True
+        return ended
 
     def _on_world_token(self, sample: Any) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:  # the world is gone: nothing more will come
@@ -162,28 +165,22 @@ class AgentProcess:
         says stop, and log it in one ``drain`` record: what reached the agent is never lost unlogged."""
         start = time.monotonic()
         while time.monotonic() - start < DRAIN and not self.node.told_to_stop.is_set():
-            if self.world_gone and self.inbox.empty():
+            world_gone = self.world_gone  # read before the input: what came before it went is taken
+            if self._take_input(self.node.now()) or world_gone:
                 break
             try:
-                kind, msg, extra = self.inbox.get(timeout=0.05)
+                kind, msg, extra = self.inbox.get(timeout=POLL)
             except queue.Empty:
                 continue
-            if kind == "end":
-                break
             self._take(kind, msg, extra, None)
         received, self.core.received = self.core.received, []
         if received:
             self.node.write({"kind": "drain", "t": self.node.now(), "rx": received})
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
-        """One item of the inbox: a message for the core, or a fault request (refused once the run is over).
-        The world's end of input ("end") matters only to the drain: during the run it is ignored."""
-        if kind == "phi":
-            for phi in msg:
-                self.core.on_phi(phi, extra)
-        elif kind == "target":
-            self.core.on_target(msg, extra)
-        elif kind == "end":
+        """One item of the inbox: a fault request (refused once the run is over), or the world's
+        token gone ("end", which wakes the drain: during the run it is ignored)."""
+        if kind == "end":
             return
         elif now is None:
             extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
@@ -205,6 +202,7 @@ class AgentProcess:
             except queue.Empty:
                 break
             self._take(kind, msg, extra, now)
+        self._take_input(self.node.now())  # stamped when taken: never before a copy arrived
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
         # Messages carry the time they are really sent (the first tick's is before the epoch).

@@ -10,9 +10,11 @@ the copies per message the real world made. From the run's logs:
   the ``cpu`` of each process's start and stop events) over the ticks run;
 * world CPU and launcher CPU (the router runs inside the launcher), in cores;
 * ticks on time: started within 10 % of the period;
-* relay overhead beyond the configured delay: receive time - send stamp -
-  delay, from the agents' rx lists (p50 / p99, wall ms); the floor's is its
-  whole relay latency (it has no delay);
+* relay overhead beyond the configured delay: from an agent's send stamp to
+  the world's publication of each copy, less the link delay drawn for it
+  (p50 / p99, wall ms; from the world's records), beside the floor world's
+  send-to-publication time (it has no delay). Agents take their input in at
+  their ticks, so the receive time in their logs is a tick time;
 * copies per second delivered; the ``swarm check`` result; log bytes per
   agent-second; all-ready time; RSS per agent.
 
@@ -134,8 +136,8 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
     ticks = sum(len(a.t) for a in data.agents.values())
     late = np.concatenate([a.late for a in data.agents.values()])
     agents_cpu = sum(_cpu(data.events, f"agent-{i}") for i in data.agents)
-    overhead = [t_recv - t_sent - delay for a in data.agents.values() for rec in a.records
-                for _, _, t_sent, t_recv in rec.get("rx", [])]
+    overhead = [m["latency"] - m["delay"] for m in data.messages
+                if m.get("type") == "phi" and m.get("outcome") == "delivered" and m["t_sent"] >= 0]
     sent = len(worldlog.sent_records(iter_jsonl(out / "logs" / "world.jsonl"), "phi"))
     copies = [m for m in data.messages if m.get("type") == "phi"]
     delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
@@ -178,7 +180,8 @@ ROWS = [  # (label, key, format, lower is better)
 def table(results: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> str:
     head = "| | " + " | ".join(r["config"] for r, _ in results) + " |"
     lines = [head, "|---|" + "---:|" * len(results)]
-    floor_keys = {"overhead_p50_ms": "relay_p50_ms", "overhead_p99_ms": "relay_p99_ms", "launcher_cores": "router_cores"}
+    floor_keys = {"overhead_p50_ms": "published_p50_ms", "overhead_p99_ms": "published_p99_ms",
+                  "launcher_cores": "router_cores"}
     for label, key, fmt, _ in ROWS:
         cells = []
         for swarm, base in results:

@@ -82,6 +82,7 @@ def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float,
 def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float, out: Path) -> None:
     """The floor world: every message republished at once to the next ``fanout`` agents."""
     copies = 0
+    out_after: list[float] = []  # wall s from each message's send stamp to its copies' publication
     lock = threading.Lock()
     with open_session(TransportOptions(connect=(endpoint,))) as session:
         pubs = {j: session.declare_publisher(f"{PREFIX}/deliver/{j}") for j in range(1, n + 1)}
@@ -92,8 +93,10 @@ def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float,
             src = STAMP.unpack_from(data)[0]
             for step in range(1, fanout + 1):
                 pubs[(src - 1 + step) % n + 1].put(data)
+            published = time.time() - STAMP.unpack_from(data)[2]
             with lock:
                 copies += fanout
+                out_after.append(published)
 
         sub = session.declare_subscriber(f"{PREFIX}/agent/*", relay)
         token = session.liveliness().declare_token(f"{PREFIX}/alive/world")
@@ -105,7 +108,7 @@ def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float,
         token.undeclare()
         for p in pubs.values():
             p.undeclare()
-    out.write_text(json.dumps({"cpu": cpu, "copies": copies}))
+    out.write_text(json.dumps({"cpu": cpu, "copies": copies, "out_after": out_after}))
 
 
 @contextlib.contextmanager
@@ -169,6 +172,7 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
     ticks = sum(a["ticks"] for a in agents)
     late = np.concatenate([a["late"] for a in agents])
     latency = np.concatenate([a["latency"] for a in agents]) * 1e3
+    out_after = np.asarray(w["out_after"], dtype=float) * 1e3
     return {
         "n": n, "rate": rate, "phase": phase, "fanout": fanout, "duration": duration, "transport": transport,
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
@@ -178,6 +182,8 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
         "on_time": float(np.mean(late <= 0.1 / rate)),
         "relay_p50_ms": float(np.percentile(latency, 50)) if len(latency) else float("nan"),
         "relay_p99_ms": float(np.percentile(latency, 99)) if len(latency) else float("nan"),
+        "published_p50_ms": float(np.percentile(out_after, 50)) if len(out_after) else float("nan"),
+        "published_p99_ms": float(np.percentile(out_after, 99)) if len(out_after) else float("nan"),
         "copies_per_s": w["copies"] / duration,
         "ready_s": ready_after,
     }

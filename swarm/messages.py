@@ -41,9 +41,10 @@ message with one ``except`` clause. Unknown keys are rejected too: any change
 of the map's shape is a new schema version.
 
 **Batches.** The world hands an agent every copy due at one instant in one
-payload: the copies' msgpack maps one after another (a msgpack stream), each
-exactly as it would travel alone. :func:`decode_batch` reads such a payload
-and validates each message on its own; a single message is a batch of one.
+payload: a msgpack array of the copies, each message's bytes exactly as it
+would travel alone (:func:`encode_batch` only puts the array's header in
+front). :func:`decode_batch` reads such a payload, or a single message, and
+validates each message on its own.
 
 Ints are at most :data:`MAX_INT` (``2**64 - 1``, the largest msgpack
 carries), so that every message that can be constructed can be encoded.
@@ -82,6 +83,7 @@ __all__ = [
     "decode",
     "decode_batch",
     "encode",
+    "encode_batch",
 ]
 
 VERSION: Final = 1
@@ -537,17 +539,26 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
     return _from_obj(obj, expect_kind, expect_src)
 
 
+def encode_batch(payloads: list[bytes]) -> bytes:
+    """Join encoded messages into one batch payload: a msgpack array of them, each message's
+    bytes unchanged behind the array's header (one message alone travels as itself)."""
+    n = len(payloads)
+    if n == 1:
+        return payloads[0]
+    header = bytes((0x90 | n,)) if n < 16 else b"\xdc" + n.to_bytes(2, "big")
+    return header + b"".join(payloads)
+
+
 def decode_batch(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | None = None) -> list[Message | MalformedMessage]:
-    """Parse a batch (a msgpack stream of messages) and validate each message.
+    """Parse a batch (a msgpack array of messages, or one message alone) and validate each message.
 
     Returns one item per message in the batch, in order: the message, or the
     :class:`MalformedMessage` saying what is wrong with it, so a receiver keeps
     the good messages of a batch and counts the bad ones. ``expect_kind`` and
     ``expect_src`` are checked per message, as by :func:`decode`. A payload
-    that is not bytes or is over :data:`MAX_BATCH_BYTES` is one problem; bytes
-    that stop being msgpack end the batch with a problem (what follows cannot
-    be framed), and so does an item that is not a map (the payload is not a
-    stream of messages); more than :data:`MAX_BATCH` messages are refused past the limit.
+    that is not one msgpack object, is too big (over :data:`MAX_BYTES` per
+    message, or :data:`MAX_BATCH_BYTES`) or holds more than :data:`MAX_BATCH`
+    messages is one problem.
     """
     tdata = type(data)
     if tdata is bytes or tdata is bytearray:
@@ -558,37 +569,31 @@ def decode_batch(data: bytes, *, expect_kind: str | None = None, expect_src: Sen
         return [MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")]
     if size > MAX_BATCH_BYTES:
         return [MalformedMessage(f"payload: {size} bytes is over the batch limit of {MAX_BATCH_BYTES}")]
-    unpacker = msgpack.Unpacker(raw=False, strict_map_key=True, max_buffer_size=MAX_BATCH_BYTES)
-    unpacker.feed(data)
+    if size > MAX_BYTES and data[0] & 0xF0 != 0x90 and data[0] not in (0xDC, 0xDD):  # one message, not an array
+        return [MalformedMessage(f"payload: {size} bytes is over the limit of {MAX_BYTES}")]
+    try:
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as exc:  # noqa: BLE001  (as in decode: hostile bytes are the sender's fault)
+        detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+        return [MalformedMessage(f"payload: not one msgpack object ({detail})")]
+    if type(obj) is not list:
+        try:
+            return [_from_obj(obj, expect_kind, expect_src)]
+        except MalformedMessage as exc:
+            return [exc]
+    if not obj:
+        return [MalformedMessage("payload: an empty batch")]
+    if len(obj) > MAX_BATCH:
+        return [MalformedMessage(f"payload: {len(obj)} messages is over the batch limit of {MAX_BATCH}")]
+    if size > len(obj) * MAX_BYTES + 3:
+        return [MalformedMessage(f"payload: {size} bytes is over the limit of {MAX_BYTES} per message")]
     out: list[Message | MalformedMessage] = []
-    start = 0
-    while True:
+    for item in obj:
         try:
-            obj = unpacker.unpack()
-        except msgpack.OutOfData:  # the end: after the last message, or inside one
-            if start < size:
-                out.append(MalformedMessage("payload: not one msgpack object (truncated)"))
-            elif size == 0:
-                out.append(MalformedMessage("payload: empty"))
-            return out
-        except Exception as exc:  # noqa: BLE001  (as in decode: hostile bytes are the sender's fault)
-            detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-            out.append(MalformedMessage(f"payload: not one msgpack object ({detail})"))
-            return out
-        end = unpacker.tell()
-        if type(obj) is not dict:  # not a stream of messages: nothing more of it is read
-            out.append(MalformedMessage(f"payload: expected a msgpack map, got {type(obj).__name__}"))
-            return out
-        if len(out) >= MAX_BATCH:
-            out.append(MalformedMessage(f"payload: more than {MAX_BATCH} messages in one batch"))
-            return out
-        try:
-            if end - start > MAX_BYTES:
-                raise MalformedMessage(f"payload: {end - start} bytes is over the limit of {MAX_BYTES}")
-            out.append(_from_obj(obj, expect_kind, expect_src))
+            out.append(_from_obj(item, expect_kind, expect_src))
         except MalformedMessage as exc:
             out.append(exc)
-        start = end
+    return out
 
 
 def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> Message:

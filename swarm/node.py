@@ -45,6 +45,7 @@ from swarm.transport import Keys, TransportOptions, add_transport_args, open_ses
 
 log = logging.getLogger(__name__)
 MALFORMED_LOGGED = 50
+POLLED_CAPACITY = 1 << 16  # samples a polled subscriber holds (a paused agent's input for minutes)
 START_TIMEOUT = 120.0  # wall seconds to wait for the launcher's start message
 
 
@@ -176,21 +177,10 @@ class Node:
         """Subscribe to batches on ``key`` (see :func:`swarm.messages.decode_batch`):
         ``handler(msgs, key)`` gets, once per batch, its valid messages of ``kind`` (or kinds),
         in order; each bad message of a batch is refused alone, as by :meth:`subscribe`."""
-        assert self.session is not None
         kinds = (kind,) if isinstance(kind, str) else kind
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            if self.closing.is_set():
-                return
-            key_str = str(sample.key_expr)
-            good = []
-            for item in M.decode_batch(sample.payload.to_bytes()):
-                if isinstance(item, M.MalformedMessage):
-                    self._refuse(key_str, item.reason)
-                elif item.kind not in kinds:
-                    self._refuse(key_str, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
-                else:
-                    good.append(item)
+        def on_payload(key_str: str, payload: bytes) -> None:
+            good = self.accept_batch(key_str, payload, kinds)
             if not good:
                 return
             try:
@@ -198,7 +188,36 @@ class Node:
             except Exception:  # as in subscribe: a handler bug must not kill Zenoh's callback thread silently
                 log.exception("%s: handling a batch on %s failed", self.name, key_str)
 
-        self._undeclare.append(self.session.declare_subscriber(key, on_sample))
+        self.subscribe_raw(key, on_payload)
+
+    def subscribe_polled(self, key: str) -> zenoh.Subscriber:
+        """Subscribe to ``key`` without a callback: samples wait in Zenoh's own FIFO until the
+        process takes them (:meth:`take_batches`), so no thread wakes per message. A full FIFO
+        holds the sender back (Zenoh's back-pressure) rather than dropping."""
+        assert self.session is not None
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(POLLED_CAPACITY))
+        self._undeclare.append(sub)
+        return sub
+
+    def take_batches(self, sub: zenoh.Subscriber, kinds: tuple[str, ...]) -> list[Any]:
+        """Every valid message of ``kinds`` waiting on a polled subscriber, in order (batches
+        unpacked); the bad ones are refused."""
+        out: list[Any] = []
+        while (sample := sub.try_recv()) is not None:
+            out += self.accept_batch(str(sample.key_expr), sample.payload.to_bytes(), kinds)
+        return out
+
+    def accept_batch(self, key: str, payload: bytes, kinds: tuple[str, ...]) -> list[Any]:
+        """The valid messages of ``kinds`` in a batch, in order; each bad one refused alone."""
+        good = []
+        for item in M.decode_batch(payload):
+            if isinstance(item, M.MalformedMessage):
+                self._refuse(key, item.reason)
+            elif item.kind not in kinds:
+                self._refuse(key, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
+            else:
+                good.append(item)
+        return good
 
     def _refuse(self, key: str, reason: str) -> None:
         self.malformed[reason.split(":")[0]] += 1

@@ -43,6 +43,7 @@ from swarm.messages import (
     decode,
     decode_batch,
     encode,
+    encode_batch,
 )
 
 # -- the schema, as documented ------------------------------------------------
@@ -678,24 +679,26 @@ def test_batch_limits_are_documented() -> None:
     assert MAX_BATCH == 1000 and MAX_BATCH_BYTES == MAX_BATCH * MAX_BYTES
 
 
-@given(st.lists(st.one_of(*MESSAGES.values()), max_size=20))
+@given(st.lists(st.one_of(*MESSAGES.values()), min_size=1, max_size=40))
 def test_a_batch_decodes_to_its_messages_in_order(msgs: list[Message]) -> None:
-    payload = b"".join(encode(m) for m in msgs)
-    assert batch_view(decode_batch(payload)) == (msgs or ["payload: empty"])
-    assert batch_view(decode_batch(memoryview(payload))) == batch_view(decode_batch(bytearray(payload))) == batch_view(
-        decode_batch(payload))
+    payload = encode_batch([encode(m) for m in msgs])
+    assert batch_view(decode_batch(payload)) == msgs
+    assert msgpack.unpackb(payload) == ([msgpack.unpackb(encode(m)) for m in msgs] if len(msgs) > 1
+                                        else msgpack.unpackb(encode(msgs[0])))  # a msgpack array, or the message
+    assert batch_view(decode_batch(memoryview(payload))) == batch_view(decode_batch(bytearray(payload))) == msgs
 
 
 def test_one_message_is_a_batch_of_one() -> None:
     for kind in KINDS:
+        assert encode_batch([pack(VALID[kind])]) == pack(VALID[kind])
         assert decode_batch(pack(VALID[kind])) == [decode(pack(VALID[kind]))]
 
 
-@given(st.lists(st.sampled_from(KINDS), min_size=1, max_size=12), st.data())
+@given(st.lists(st.sampled_from(KINDS), min_size=2, max_size=12), st.data())
 def test_a_bad_message_is_refused_alone_and_the_rest_kept(kinds: list[str], data: st.DataObject) -> None:
     bad = data.draw(st.sets(st.integers(0, len(kinds) - 1)))
     maps = [wire(k, v=2) if n in bad else wire(k) for n, k in enumerate(kinds)]
-    items = decode_batch(b"".join(pack(m) for m in maps))
+    items = decode_batch(encode_batch([pack(m) for m in maps]))
     assert len(items) == len(kinds)
     for n, item in enumerate(items):
         if n in bad:
@@ -706,42 +709,39 @@ def test_a_bad_message_is_refused_alone_and_the_rest_kept(kinds: list[str], data
 
 def test_expected_kind_and_sender_are_checked_per_message() -> None:
     phi, stop = pack(VALID["phi"]), pack(VALID["stop"])
-    first, second = decode_batch(phi + stop, expect_kind="phi")
+    first, second = decode_batch(encode_batch([phi, stop]), expect_kind="phi")
     assert first == decode(phi) and isinstance(second, MalformedMessage) and "expected 'phi'" in second.reason
-    first, second = decode_batch(phi + pack(wire("phi", src=4)), expect_src=3)
+    first, second = decode_batch(encode_batch([phi, pack(wire("phi", src=4))]), expect_src=3)
     assert first == decode(phi) and isinstance(second, MalformedMessage) and "from the key expression" in second.reason
 
 
-def test_bytes_that_stop_being_msgpack_end_the_batch() -> None:
+def test_an_item_that_is_not_a_map_is_refused_alone() -> None:
     phi = pack(VALID["phi"])
-    *good, problem = decode_batch(phi + phi + b"\xc1" + phi)
-    assert good == [decode(phi)] * 2 and "not one msgpack object" in problem.reason  # type: ignore[union-attr]
-    *good, problem = decode_batch(phi + phi[:-3])
-    assert good == [decode(phi)] and problem.reason == "payload: not one msgpack object (truncated)"  # type: ignore[union-attr]
+    assert batch_view(decode_batch(encode_batch([phi, msgpack.packb([1, 2]), phi]))) == [
+        decode(phi), "payload: expected a msgpack map, got list", decode(phi)]
 
 
-def test_an_item_that_is_not_a_map_ends_the_batch_with_one_problem() -> None:
-    # Junk is one refusal, not one per integer of it.
-    assert batch_view(decode_batch(b"[1, 2, 3]")) == ["payload: expected a msgpack map, got int"]
-    items = decode_batch(pack(VALID["phi"]) + msgpack.packb([1, 2]) + pack(VALID["phi"]))
-    assert batch_view(items[1:]) == ["payload: expected a msgpack map, got list"]
-
-
-def test_a_message_over_the_limit_is_refused_alone_in_a_batch() -> None:
+def test_a_payload_that_is_not_one_msgpack_object_is_one_problem() -> None:
     phi = pack(VALID["phi"])
-    first, big, last = decode_batch(phi + padded(MAX_BYTES + 1) + phi)
-    assert first == last == decode(phi)
-    assert batch_view([big]) == [f"payload: {MAX_BYTES + 1} bytes is over the limit of {MAX_BYTES}"]
+    for junk in (phi + phi, encode_batch([phi, phi])[:-3], b"\xc1" + phi, b"[1, 2, 3]", b""):
+        [problem] = decode_batch(junk)
+        assert isinstance(problem, MalformedMessage) and problem.reason.startswith("payload: not one msgpack object")
+    assert batch_view(decode_batch(b"\x90")) == ["payload: an empty batch"]
+
+
+def test_size_limits() -> None:
+    # One message alone: as decode. In a batch: at most MAX_BYTES a message, MAX_BATCH messages, MAX_BATCH_BYTES.
+    assert batch_view(decode_batch(padded(MAX_BYTES + 1))) == [
+        f"payload: {MAX_BYTES + 1} bytes is over the limit of {MAX_BYTES}"]
     assert batch_view(decode_batch(padded(MAX_BYTES))) == ["'phi' message: unexpected ['pad']"]  # parsed, not refused unread
-
-
-def test_batch_size_limits() -> None:
+    big = encode_batch([padded(MAX_BYTES), padded(MAX_BYTES), padded(MAX_BYTES + 10)])
+    assert batch_view(decode_batch(big)) == [f"payload: {len(big)} bytes is over the limit of {MAX_BYTES} per message"]
+    stop = pack(VALID["stop"])
+    assert batch_view(decode_batch(encode_batch([stop] * MAX_BATCH))) == [decode(stop)] * MAX_BATCH
+    assert batch_view(decode_batch(encode_batch([stop] * (MAX_BATCH + 1)))) == [
+        f"payload: {MAX_BATCH + 1} messages is over the batch limit of {MAX_BATCH}"]
     assert batch_view(decode_batch(b"\xc1" * (MAX_BATCH_BYTES + 1))) == [
         f"payload: {MAX_BATCH_BYTES + 1} bytes is over the batch limit of {MAX_BATCH_BYTES}"]
-    stop = pack(VALID["stop"])
-    items = decode_batch(stop * (MAX_BATCH + 5))
-    assert items[:MAX_BATCH] == [decode(stop)] * MAX_BATCH
-    assert batch_view(items[MAX_BATCH:]) == [f"payload: more than {MAX_BATCH} messages in one batch"]
     assert batch_view(decode_batch("text")) == ["payload: expected bytes, got str"]  # type: ignore[arg-type]
 
 

@@ -382,7 +382,7 @@ def test_a_duplicated_copy_keeps_its_facts_for_both_deliveries(rig: Rig) -> None
     [sent] = rig.records("sent")
     assert sent["dst"] == [3, 3] and sent["due"] == [0.5, 0.5] and sent["distance"] == [pytest.approx(D23)] * 2
     # Both copies are due at once: one put carries both, and one out record lists both.
-    assert rig.deliveries() == [(rig.keys.phi_in(3), payload + payload)]
+    assert rig.deliveries() == [(rig.keys.phi_in(3), M.encode_batch([payload, payload]))]
     assert rig.outs() == [(2, 1, 3, 0.5, 0.5), (2, 1, 3, 0.5, 0.5)]
 
 
@@ -491,7 +491,7 @@ def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monk
     r.inbox.at(0.5, lambda: (payloads.update({2: r.phi(2, 4, 0.5)}), payloads.update({3: r.phi(3, 4, 0.5)})))
     r.run()
     # Due together at 0.75: agent 1 gets both in one put, in due (then arrival) order; one out record per put.
-    assert r.deliveries() == [(r.keys.phi_in(1), payloads[2] + payloads[3]), (r.keys.phi_in(3), payloads[2]),
+    assert r.deliveries() == [(r.keys.phi_in(1), M.encode_batch([payloads[2], payloads[3]])), (r.keys.phi_in(3), payloads[2]),
                               (r.keys.phi_in(2), payloads[3])]
     assert [(o["dst"], o["src"]) for o in r.records("out")] == [(1, [2, 3]), (3, [2]), (2, [3])]
     assert [m.src for m in M.decode_batch(r.deliveries()[0][1])] == [2, 3]  # type: ignore[union-attr]

@@ -192,7 +192,7 @@ class World:
             for first in range(0, len(copies), M.MAX_BATCH):
                 part = copies[first:first + M.MAX_BATCH]
                 before = time.perf_counter()
-                self.out[(kind, dst)].put(part[0].payload if len(part) == 1 else b"".join(d.payload for d in part))
+                self.out[(kind, dst)].put(M.encode_batch([d.payload for d in part]))
                 self.put_wait += time.perf_counter() - before
                 t_out = self.node.now()
                 self.lag = t_out - part[0].time  # the earliest due copy of the batch is the latest
