@@ -4,7 +4,7 @@ Receives on ``deliver/<i>/phi`` (neighbours' phi^alpha, relayed by the world
 in batches: every copy due at one instant in one payload) and
 ``deliver/<i>/target``. Both wait in Zenoh's own queues and are taken in at
 each tick, as a sampled controller reads its inputs: no thread wakes per
-message, and a copy's receive time is the tick that took it in. Every
+message, and a copy's receive time is when the tick took it in. Every
 control tick the agent publishes one message on
 ``agent/<i>/tick``, its pose (for the world's range check) with its phi^alpha
 (which alone the world forwards), and writes one ``tick`` record.
@@ -81,13 +81,18 @@ class AgentProcess:
         self.tick_pub = node.publisher(node.keys.tick_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault)
 
-    def _take_input(self, now: float) -> bool:
-        """Take in every copy waiting, received at ``now`` (read just before); True if the world's end of input was
-        among them (its ``stop`` on the phi key follows its last copy: one link, in order)."""
-        for msg in self.node.take_batches(self.target_sub, ("target",)):
+    def _take_input(self) -> bool:
+        """Take in every copy waiting; True if the world's end of input was among them (its
+        ``stop`` on the phi key follows its last copy: one link, in order). The receive time is
+        read after the take, so that it is never before a copy arrived, however long the
+        process was held off the CPU in between."""
+        targets = self.node.take_batches(self.target_sub, ("target",))
+        phis = self.node.take_batches(self.phi_sub, ("phi", "stop"))
+        now = self.node.now()
+        for msg in targets:
             self.core.on_target(msg, now)
         ended = False
-        for msg in self.node.take_batches(self.phi_sub, ("phi", "stop")):
+        for msg in phis:
             if msg.kind == "phi":
                 self.core.on_phi(msg, now)
             else:
@@ -166,7 +171,7 @@ class AgentProcess:
         start = time.monotonic()
         while time.monotonic() - start < DRAIN and not self.node.told_to_stop.is_set():
             world_gone = self.world_gone  # read before the input: what came before it went is taken
-            if self._take_input(self.node.now()) or world_gone:
+            if self._take_input() or world_gone:
                 break
             try:
                 kind, msg, extra = self.inbox.get(timeout=POLL)
@@ -202,7 +207,7 @@ class AgentProcess:
             except queue.Empty:
                 break
             self._take(kind, msg, extra, now)
-        self._take_input(self.node.now())  # stamped when taken: never before a copy arrived
+        self._take_input()
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
         # Messages carry the time they are really sent (the first tick's is before the epoch).

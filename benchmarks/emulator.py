@@ -64,7 +64,7 @@ class Config:
 
 # The sizes.
 CONFIGS = [
-    Config("n10", 10),
+    Config("n10", 10, comm_range=1.5),  # at d = 0.5, ten agents on paper case 2 are almost never in range
     Config("n30", 30),
     Config("n50-spread", 50, phase="spread"),
     Config("n100-20Hz-spread", 100, rate=20.0, phase="spread", delta=0.03),

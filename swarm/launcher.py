@@ -24,6 +24,7 @@ import contextlib
 import os
 import json
 import logging
+import math
 import queue
 import signal
 import sys
@@ -43,7 +44,7 @@ from swarm import messages as M
 from swarm import rundir
 from swarm.fault_control import FaultControl
 from swarm.logfile import JsonlWriter
-from swarm.overload import Overload, TickMonitor
+from swarm.overload import Overload, suggested_scale
 from swarm.procs import Child, describe_status, stop_all
 from swarm.scenario import Scenario, load
 from swarm.transport import (
@@ -182,8 +183,6 @@ class Launcher:
         self.control = session.declare_publisher(self.keys.control)
         self._subs = [
             session.liveliness().declare_subscriber(self.keys.alive_all, self._on_alive, history=True),
-            session.declare_subscriber(self.keys.tick_out_all, self.live.on_tick),
-            session.declare_subscriber(self.keys.target_out, self.live.on_target),
             session.declare_subscriber(self.keys.status_world, self.live.on_world),
             # `swarm fault` asks here; answered from the run loop, which owns the processes.
             session.declare_queryable(self.keys.fault, self.fault_requests.put),
@@ -405,13 +404,14 @@ class Launcher:
     def _on_alive(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         with self._lock:
+            role, _, ident = key.rpartition("/alive/")[2].partition("/")
+            agent = int(ident) if role == "agent" and ident.isdigit() else None
             if sample.kind == zenoh.SampleKind.PUT:
                 self.alive.add(key)
+                self.live.gone.discard(agent)
             else:
                 self.alive.discard(key)
-                role, _, ident = key.rpartition("/alive/")[2].partition("/")
-                if role == "agent" and ident.isdigit():
-                    self.live.poses.pop(int(ident), None)  # a dead agent's last pose is not the swarm's state
+                self.live.gone.add(agent)  # a dead agent's last pose is not the swarm's state
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.stop_requested = signal.Signals(signum).name
@@ -432,57 +432,54 @@ class Launcher:
 
 
 class LiveStatus:
-    """What the status line shows, from the poses, target states and world status on Zenoh."""
+    """What the status line shows, from the world's status on Zenoh: the world decodes every agent's
+    tick message anyway, so it reports the ticks (late, skipped), the latest poses and the target."""
 
     def __init__(self, scenario: Scenario) -> None:
         self.rho = scenario.law.rho
+        self.period = scenario.control_dt
+        self.scale = float(scenario.raw["time"]["scale"])
+        self.aligned = not any(scenario.phase_offsets)
         self.poses: dict[int, np.ndarray] = {}
+        self.gone: set[int | None] = set()  # agents whose token went
         self.target: np.ndarray | None = None
         self.world: dict[str, Any] = {}
-        self.bad = 0
-        # Every pose is one tick (its seq is the tick index, its stamp the time it went out): is the host keeping up?
-        phases = {i + 1: float(o) for i, o in enumerate(scenario.phase_offsets)}
-        self.ticks = TickMonitor(scenario.control_dt, phases, float(scenario.raw["time"]["scale"]))
-        self._ticks_lock = threading.Lock()  # poses arrive on Zenoh's threads; the status line reads on ours
-
-    def on_tick(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = M.decode(sample.payload.to_bytes())
-            if not isinstance(msg, (M.TickMsg, M.PoseMsg)):
-                raise M.MalformedMessage(f"a {msg.kind!r} message on an agent's tick key")
-        except M.MalformedMessage:
-            self.bad += 1  # the world and the agents count and log these; the status line only skips them
-            return
-        self.poses[msg.src] = np.asarray(msg.p)
-        with self._ticks_lock:
-            self.ticks.on_tick(msg.src, msg.seq, msg.t)
+        self.recent_ticks = self.run_ticks = (0, 0, 0)  # ticks, late, skipped
+        self.world_lag: float | None = None
 
     def recent_load(self) -> Overload:
-        with self._ticks_lock:
-            return self.ticks.recent()
+        """The verdict on the last few seconds (the status line)."""
+        return Overload(*self.recent_ticks, self.world_lag, self.period, self.scale, aligned=self.aligned)
 
     def whole_run_load(self, cpu_seconds: float | None, sim_seconds: float, cores: float | None) -> Overload:
-        with self._ticks_lock:
-            return self.ticks.whole_run(cpu_seconds, sim_seconds, cores)
-
-    def on_target(self, sample: zenoh.Sample) -> None:
-        try:
-            self.target = np.asarray(M.decode(sample.payload.to_bytes(), expect_kind="target").p)
-        except M.MalformedMessage:
-            self.bad += 1
+        """The verdict on the whole run so far (the manifest), with the suggested scale."""
+        verdict = Overload(*self.run_ticks, self.world_lag, self.period, self.scale, aligned=self.aligned)
+        if cpu_seconds is not None and cores is not None:
+            verdict.suggested_scale = suggested_scale(cpu_seconds, sim_seconds, cores, self.scale)
+        return verdict
 
     def on_world(self, sample: zenoh.Sample) -> None:
         try:
             status = json.loads(sample.payload.to_bytes())
         except (ValueError, UnicodeDecodeError):
             return
-        if isinstance(status, dict):
-            self.world = status
-            lags = [v for v in (status.get("lag"), status.get("input_lag"))
-                    if isinstance(v, (int, float)) and not isinstance(v, bool)]
-            if lags:  # behind on output (copies past due) or on input (messages queued before it)
-                with self._ticks_lock:
-                    self.ticks.world_lag = float(max(lags))
+        if not isinstance(status, dict):
+            return
+        self.world = status
+        lags = [float(v) for v in (status.get("lag"), status.get("input_lag"))
+                if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        if lags:  # behind on output (copies past due) or on input (messages queued before it)
+            self.world_lag = max(lags)
+        ticks = status.get("ticks")
+        if isinstance(ticks, dict):
+            self.recent_ticks = _counts(ticks.get("recent"), self.recent_ticks)
+            self.run_ticks = _counts(ticks.get("run"), self.run_ticks)
+        poses = status.get("poses")
+        if isinstance(poses, dict):
+            self.poses = {int(k): np.asarray(p, dtype=float) for k, p in poses.items()
+                          if k.isdigit() and int(k) not in self.gone and _is_vector(p)}
+        if _is_vector(status.get("target")):
+            self.target = np.asarray(status["target"], dtype=float)
 
     def summary(self) -> str:
         w = self.world
@@ -502,6 +499,21 @@ class LiveStatus:
         if load.overloaded:
             parts.append(load.text())
         return "  ".join(parts)
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _is_vector(x: Any) -> bool:
+    return isinstance(x, list) and len(x) == 3 and all(_is_number(v) and math.isfinite(v) for v in x)
+
+
+def _counts(x: Any, old: tuple[int, int, int]) -> tuple[int, int, int]:
+    """(ticks, late, skipped) from the world's status, or the old counts if it is not that."""
+    if isinstance(x, list) and len(x) == 3 and all(isinstance(v, int) and not isinstance(v, bool) for v in x):
+        return (x[0], x[1], x[2])
+    return old
 
 
 @contextlib.contextmanager

@@ -8,9 +8,9 @@ record, and suggests the ``time.scale`` that would have fitted.
 
 Two users, one rule:
 
-* :class:`TickMonitor` is fed live (the launcher, from every pose an agent
-  publishes: its tick index and the time it was really sent) and says what
-  the status line shows;
+* :class:`TickMonitor` is fed live (by the world, from every tick message an
+  agent publishes: its tick index and the time it was really sent); the world
+  reports its counts in its status, which the launcher's status line shows;
 * :func:`assess` judges a finished run from its logs (``swarm analyze``).
 
 The suggested scale comes from the CPU the run used: the run's processes

@@ -4,6 +4,7 @@ that cannot keep up (time.scale far beyond what two cores do)."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 
 import numpy as np
@@ -101,19 +102,30 @@ class Sample:
         self.payload = type("Payload", (), {"to_bytes": lambda _self: data})()
 
 
-def test_the_status_line_takes_ticks_from_the_agents_and_the_lag_from_the_worlds_status() -> None:
-    from swarm import messages as M
+def test_the_status_line_takes_ticks_lag_and_poses_from_the_worlds_status() -> None:
     from swarm.launcher import LiveStatus
     from swarm.scenario import load
 
     live = LiveStatus(load("quick", ["time.phase=spread"]))
-    dt, phase2 = live.ticks.period, live.ticks.phases[2]
-    for k in range(20):
-        live.on_tick(Sample(M.encode(M.TickMsg(src=2, seq=k, t=k * dt + phase2, p=(1.0, 2.0, 3.0), phi=(1.0, 0, 0)))))
+    dt = live.period
+
+    def world(**fields: Any) -> None:
+        live.on_world(Sample(json.dumps({"delivered": 5, "dropped": {}, **fields}).encode()))
+
+    rho = live.rho
+    world(ticks={"recent": [20, 0, 0], "run": [20, 0, 0]}, lag=0.0,
+          poses={"1": [rho + 0.5, 0.0, 0.0], "2": [0.0, rho, 0.0]}, target=[0.0, 0.0, 0.0])
     assert not live.recent_load().overloaded and "OVERLOADED" not in live.summary()
-    live.on_world(Sample(json.dumps({"delivered": 5, "dropped": {}, "lag": 3 * dt}).encode()))
+    pair = math.hypot(rho + 0.5, rho)
+    assert "worst radius err 0.500 m" in live.summary() and f"closest pair 1-2 {pair:.3f} m" in live.summary()
+    world(ticks={"recent": [20, 0, 0], "run": [20, 0, 0]}, lag=3 * dt)  # the world lags by three periods
     assert live.recent_load().overloaded and "OVERLOADED" in live.summary()
-    live.on_tick(Sample(M.encode(M.PoseMsg(src=2, seq=25, t=25 * dt + phase2, p=(1.0, 2.0, 3.0)))))  # a pose alone too
-    live.on_tick(Sample(M.encode(M.PhiMsg(src=2, seq=26, t=26 * dt + phase2, phi=(1.0, 0.0, 0.0)))))  # not a tick: skipped
-    assert live.bad == 1
-    assert live.whole_run_load(None, 1.0, None).skipped == 5  # ticks 20..24
+    world(ticks={"recent": [20, 4, 5], "run": [40, 4, 5]}, lag=0.0)
+    assert live.recent_load().late_fraction == 9 / 25 and live.whole_run_load(None, 1.0, None).skipped == 5
+    # A malformed status changes nothing it cannot read; a dead agent's pose is not the swarm's state.
+    world(ticks={"recent": "many", "run": [1, 2]}, lag="late", poses={"x": [1, 2, 3], "1": [0, 0, float("nan")]})
+    assert live.recent_ticks == (20, 4, 5) and live.run_ticks == (40, 4, 5) and live.world_lag == 0.0
+    assert live.poses == {}
+    live.gone.add(2)
+    world(poses={"1": [2.0, 0.0, 0.0], "2": [0.0, 2.5, 0.0]})
+    assert list(live.poses) == [1]

@@ -574,7 +574,12 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
     [in_flight] = r.records("in_flight")
     assert in_flight == {"kind": "in_flight", "type": "phi", "t": in_flight["t"], "dst": [2, 2], "src": [3, 3],
                          "seq": [9, 9], "due": [5.75, 5.75]}
-    statuses = r.statuses()
+    full = r.statuses()
+    # Beside the counters: the agents' ticks (last window, whole run), the latest poses and the target.
+    assert full[-1]["ticks"] == {"recent": [2, 2, 0], "run": [2, 2, 0]}  # two ticks, both stamped long after their time
+    assert full[-1]["poses"] == {"1": [-1.0, 2.0, 0.0], "2": [1.0, 2.0, -0.5], "3": [2.0, 2.0, -1.0]}
+    assert full[-1]["target"] is None  # no target state came
+    statuses = [{k: v for k, v in st.items() if k not in ("ticks", "poses", "target")} for st in full]
     idle = {"lag": 0.0, "input_lag": 0.0, "put_wait": 0.0}
     assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, **idle}
     final = statuses.pop()

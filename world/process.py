@@ -37,6 +37,7 @@ import numpy as np
 from swarm import faults as F
 from swarm import messages as M
 from swarm.node import Node, node_parser
+from swarm.overload import TickMonitor
 from swarm.scenario import link_fields
 from swarm.transport import options_from_args
 from world.faults import NetworkFaults
@@ -88,6 +89,11 @@ class World:
         self.input_lag = 0.0
         self.put_wait = 0.0
         self.last_input = -math.inf  # when a message last reached the world (monotonic wall s)
+        # Every agent message is one tick (its seq is the tick index, its stamp when it went out): the
+        # world, which decodes them all anyway, tells the launcher whether the host keeps up.
+        phases = {i + 1: float(o) for i, o in enumerate(sc.phase_offsets)}
+        self.ticks = TickMonitor(sc.control_dt, phases, float(sc.raw["time"]["scale"]))
+        self.target_p: tuple[float, float, float] | None = None
         self.until = sc.duration + GRACE
 
     def serve(self) -> int:
@@ -149,6 +155,7 @@ class World:
             if msg is None:
                 continue
             self.relay.update_pose(msg.src, msg.p, msg.t)
+            self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
                 self._relay_phi(msg, now)
 
@@ -159,6 +166,7 @@ class World:
         self._log_sent("phi", msg.src, msg.seq, msg.t, now, self.relay.send_phi(msg.src, payload, now, seq=msg.seq))
 
     def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
+        self.target_p = msg.p
         records = self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p)
         self._log_sent("target", msg.src, msg.seq, msg.t, now, records)
 
@@ -255,8 +263,13 @@ class World:
                 self.out[("phi", j)].put(end)
 
     def _publish_status(self, now: float) -> None:
+        """The counters, how far behind the world is, the agents' ticks (the last WINDOW seconds and the
+        whole run: ticks, late, skipped) and the latest poses, for the launcher's status line and manifest."""
+        recent = self.ticks.recent()
         status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight()),
-                  "lag": self.lag, "input_lag": self.input_lag, "put_wait": self.put_wait}
+                  "lag": self.lag, "input_lag": self.input_lag, "put_wait": self.put_wait,
+                  "ticks": {"recent": [recent.ticks, recent.late, recent.skipped], "run": list(self.ticks.totals)},
+                  "poses": {str(i): self.relay.pose(i) for i in self.relay.agents}, "target": self.target_p}
         self.status_pub.put(json.dumps(status).encode())
 
 
