@@ -576,8 +576,10 @@ def test_pause(proc: Run) -> None:
     assert not np.any((t > t0 + M) & (t < t1 - M))
     resumed = t[(t > t1) & (t < t1 + 1.0)]
     assert len(resumed) >= 0.85 * RATE * 1.0 - 2  # and run at their rate again
-    heard = [tr for i in (1, 3) for s, _, _, tr in proc.rx(i) if s == 2 and t0 + M <= tr <= t1 - M]
-    assert heard == []  # nobody hears a stopped process
+    # Nobody hears anything a stopped process sent (what it sent before may still be taken in late by a
+    # loaded receiver: receivers take their input in at their ticks).
+    heard = [ts for i in (1, 3) for s, _, ts, _ in proc.rx(i) if s == 2 and t0 + M <= ts <= t1 - M]
+    assert heard == []
 
 
 def test_slow(proc: Run) -> None:
