@@ -84,6 +84,7 @@ __all__ = [
     "decode_batch",
     "encode",
     "encode_batch",
+    "phi_of",
 ]
 
 VERSION: Final = 1
@@ -472,6 +473,13 @@ def encode(msg: Message) -> bytes:
     else:
         raise TypeError(f"not a message: {_show(msg)}")
     return msgpack.packb(d, use_bin_type=True)
+
+
+def phi_of(tick: TickMsg) -> bytes:
+    """The encoded :class:`PhiMsg` a tick carries (same sender, seq and stamp): what the world
+    forwards of it. Equal to ``encode(PhiMsg(...))``; the tick was validated when it was made."""
+    return msgpack.packb({"v": VERSION, "kind": "phi", "src": tick.src, "seq": tick.seq, "t": tick.t,
+                          "phi": tick.phi}, use_bin_type=True)
 
 
 @overload

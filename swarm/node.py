@@ -203,8 +203,10 @@ class Node:
         """Every valid message of ``kinds`` waiting on a polled subscriber, in order (batches
         unpacked); the bad ones are refused."""
         out: list[Any] = []
+        key = ""
         while (sample := sub.try_recv()) is not None:
-            out += self.accept_batch(str(sample.key_expr), sample.payload.to_bytes(), kinds)
+            key = key or str(sub.key_expr)  # one subscription, one key (named only when something is refused)
+            out += self.accept_batch(key, sample.payload.to_bytes(), kinds)
         return out
 
     def accept_batch(self, key: str, payload: bytes, kinds: tuple[str, ...]) -> list[Any]:

@@ -52,6 +52,21 @@ def test_one_range_record_per_out_of_range_peer() -> None:
     assert relay.in_flight() == []
 
 
+def test_out_of_range_peers_can_be_listed_instead_of_recorded() -> None:
+    # The same relay state and seed either way: the same fates for the peers in range, the others listed.
+    def relay() -> Relay:
+        r = make_relay(d=1.0, seed=3, loss=0.5, delay=0.01, jitter=0.01)
+        for j, x in enumerate([0.0, 0.5, 2.0, 0.9, 5.0], 1):
+            r.update_pose(j, (x, 0.0, 0.0), 0.0)
+        return r
+
+    records = relay().send_phi(1, phi(1), 0.25)
+    listed: list[int] = []
+    kept = relay().send_phi(1, phi(1), 0.25, out_of_range=listed)
+    assert listed == [3, 5] == [r.dst for r in records if r.reason == "range"]
+    assert kept == [r for r in records if r.reason != "range"]
+
+
 def test_range_uses_latest_pose() -> None:
     relay = make_relay(d=0.5)
     relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)

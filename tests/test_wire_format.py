@@ -44,6 +44,7 @@ from swarm.messages import (
     decode_batch,
     encode,
     encode_batch,
+    phi_of,
 )
 
 # -- the schema, as documented ------------------------------------------------
@@ -750,3 +751,8 @@ def test_size_limits() -> None:
 def test_random_bytes_never_raise_from_decode_batch(data: bytes) -> None:
     items = decode_batch(data)
     assert items and all(isinstance(i, (MalformedMessage, *CLASSES.values())) for i in items)
+
+
+@given(MESSAGES["tick"])
+def test_what_the_world_forwards_of_a_tick_is_its_phi(tick: TickMsg) -> None:
+    assert phi_of(tick) == encode(PhiMsg(tick.src, tick.seq, tick.t, tick.phi))

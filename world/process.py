@@ -161,22 +161,25 @@ class World:
 
     def _relay_phi(self, msg: M.TickMsg, now: float) -> None:
         self.input_lag = now - msg.t
-        payload = M.encode(M.PhiMsg(msg.src, msg.seq, msg.t, msg.phi))  # all agents hear is its phi^alpha
+        payload = M.phi_of(msg)  # all agents hear of a tick is its phi^alpha
         self.counts["sent"] += 1
-        self._log_sent("phi", msg.src, msg.seq, msg.t, now, self.relay.send_phi(msg.src, payload, now, seq=msg.seq))
+        out_of_range: list[int] = []
+        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, out_of_range=out_of_range)
+        self._log_sent("phi", msg.src, msg.seq, msg.t, now, records, out_of_range)
 
     def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
         self.target_p = msg.p
         records = self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p)
         self._log_sent("target", msg.src, msg.seq, msg.t, now, records)
 
-    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, records: list[Record]) -> None:
+    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, records: list[Record],
+                  out_of_range: list[int] | None = None) -> None:
         """One ``sent`` record for a message: the fate of every copy, as parallel arrays."""
-        out_of_range, dst, due, reason, distance = [], [], [], [], []
+        dst: list[int] = []
+        due: list[float | None] = []
+        reason: list[str | None] = []
+        distance: list[float | None] = []
         for r in records:
-            if r.reason == "range":
-                out_of_range.append(r.dst)
-                continue
             dst.append(r.dst)
             due.append(r.delivery_time)
             reason.append(r.reason)
@@ -184,7 +187,7 @@ class World:
             if r.reason is not None:
                 self.dropped[r.reason] = self.dropped.get(r.reason, 0) + 1
         self.node.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
-                         "range": out_of_range, "dst": dst, "due": due, "reason": reason, "distance": distance})
+                         "range": [] if out_of_range is None else out_of_range, "dst": dst, "due": due, "reason": reason, "distance": distance})
 
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:

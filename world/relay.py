@@ -169,7 +169,10 @@ class Relay:
                        delivery_time=time, duplicate=n > 0)
             )
 
-    def send_phi(self, src: int, payload: bytes, send_time: float, *, seq: int | None = None) -> list[Record]:
+    def send_phi(
+        self, src: int, payload: bytes, send_time: float, *, seq: int | None = None,
+        out_of_range: list[int] | None = None,
+    ) -> list[Record]:
         """Relay an agent's phi message to every other known agent.
 
         Parameters
@@ -183,6 +186,10 @@ class Relay:
         seq : int, optional
             The message's sequence number, if the caller has decoded it
             already; otherwise the payload is decoded to find it.
+        out_of_range : list of int, optional
+            If given, the receivers beyond ``comm_range`` are appended to it
+            instead of being returned as ``"range"`` records (a busy caller
+            that only lists them is spared one object per receiver).
 
         Returns
         -------
@@ -206,11 +213,13 @@ class Relay:
             for j in peers:
                 records.append(Record("phi", src, j, seq, send_time, "dropped", math.nan, reason="no_pose"))
             return records
-        p_src = held[0]
+        p_src, poses, comm_range = held[0], self._poses, self.comm_range
         for j in peers:
-            distance = math.dist(p_src, self._poses[j][0])
-            if distance <= self.comm_range:
+            distance = math.dist(p_src, poses[j][0])
+            if distance <= comm_range:
                 self._schedule("phi", src, j, seq, send_time, distance, payload, records)
+            elif out_of_range is not None:
+                out_of_range.append(j)
             else:
                 records.append(Record("phi", src, j, seq, send_time, "dropped", distance, reason="range"))
         return records
