@@ -54,6 +54,7 @@ MODULES = [
     "swarm/accounting.py",
     "swarm/analysis/metrics.py",
     "swarm/messages.py",
+    "swarm/worldlog.py",
 ]
 
 # Statuses mutmut reports for a mutant, and what they mean for the ratio.
