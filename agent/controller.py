@@ -19,6 +19,8 @@ It never reads another agent's position.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -26,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from swarm import law as L
+
+BEARING_TOLERANCE = 1e-6  # how far from unit norm, and from the target plane, a received phi^alpha may be
 from swarm.messages import PhiMsg, TargetMsg
 from swarm.records import agent_tick_record
 from swarm.scenario import Scenario
@@ -58,6 +62,20 @@ class AgentCore:
         # u_d of the last tick, (t, the extra disturbances then, u_d(t)): the next tick's motion
         # starts from that time (u_d is a function of t alone, so this is a cache, not a state).
         self._ud_last: tuple[float, tuple[Callable[[float], Any], ...], np.ndarray] | None = None
+
+    def check_phi(self, msg: PhiMsg) -> str | None:
+        """Why a delivered phi^alpha cannot be a neighbour's, or None. A phi^alpha is a unit vector
+        in the target plane, from an agent of this run: anything else is refused before it steers."""
+        if msg.src > self.scenario.n:
+            return f"field 'src': no agent {msg.src} in this run (its agents are 1..{self.scenario.n})"
+        x, y, z = msg.phi
+        a = self.params.alpha
+        norm = math.hypot(x, y, z)  # (no overflow for huge components)
+        along = x * a[0] + y * a[1] + z * a[2]
+        if abs(norm - 1.0) > BEARING_TOLERANCE or abs(along) > BEARING_TOLERANCE:
+            return (f"field 'phi': not a unit vector in the target plane (|phi| = {norm:.6g}, "
+                    f"alpha . phi = {along:.6g})")
+        return None
 
     def on_phi(self, msg: PhiMsg, t_recv: float) -> None:
         """A neighbour's phi^alpha arrived (relayed by the world)."""

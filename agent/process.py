@@ -75,7 +75,8 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
+        self.phi_key = node.keys.phi_in(i)
+        self.phi_sub = node.subscribe_polled(self.phi_key)
         self.target_sub = node.subscribe_polled(node.keys.target_in(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
@@ -93,10 +94,12 @@ class AgentProcess:
             self.core.on_target(msg, now)
         ended = False
         for msg in phis:
-            if msg.kind == "phi":
-                self.core.on_phi(msg, now)
-            else:
+            if msg.kind != "phi":
                 ended = True
+            elif (problem := self.core.check_phi(msg)) is not None:
+                self.node.refuse(self.phi_key, problem)
+            else:
+                self.core.on_phi(msg, now)
         return ended
 
     def _on_world_token(self, sample: Any) -> None:

@@ -154,7 +154,7 @@ def from_dict(raw: Any, where: str = "fault", *, n_agents: int | None = None, sc
     if not isinstance(raw, dict):
         raise FaultError(f"{where}: expected a table with a 'kind', got {raw!r}")
     kind = raw.get("kind")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:  # (a list or table is not hashable: check the type first)
         raise FaultError(f"{where}: unknown fault kind {kind!r} (kinds: {', '.join(KINDS)})")
     _, spec, scopes = KINDS[kind]
     names = [name for name, _, _ in spec]  # in the table's order, for the message

@@ -167,7 +167,7 @@ class Node:
             if msg.kind not in kinds:
                 raise M.MalformedMessage(f"field 'kind': expected one of {', '.join(kinds)}, got {msg.kind!r}")
         except M.MalformedMessage as exc:
-            self._refuse(key, exc.reason)
+            self.refuse(key, exc.reason)
             return None
         return msg
 
@@ -214,14 +214,15 @@ class Node:
         good = []
         for item in M.decode_batch(payload):
             if isinstance(item, M.MalformedMessage):
-                self._refuse(key, item.reason)
+                self.refuse(key, item.reason)
             elif item.kind not in kinds:
-                self._refuse(key, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
+                self.refuse(key, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
             else:
                 good.append(item)
         return good
 
-    def _refuse(self, key: str, reason: str) -> None:
+    def refuse(self, key: str, reason: str) -> None:
+        """Drop a bad input: counted by reason, logged (the first MALFORMED_LOGGED in full), never raised."""
         self.malformed[reason.split(":")[0]] += 1
         total = sum(self.malformed.values())
         if total <= MALFORMED_LOGGED:

@@ -244,3 +244,27 @@ def test_fakewall_sleep_never_goes_back() -> None:
     wall = FakeWall(5.0)
     wall.sleep(-1.0)
     assert wall() == 5.0
+
+
+# --------------------------------------------------------------------------
+# What may steer an agent: a unit vector in the target plane, from an agent of this run
+
+
+def test_a_received_phi_must_be_a_bearing_from_an_agent_of_the_run(scenario: Scenario) -> None:
+    core = AgentCore(1, scenario)
+    good = near_bearing(core, 0.3)
+    assert core.check_phi(phi_msg(2, 0, 0.0, good)) is None
+    alpha = core.params.alpha_vec
+    off_plane = tuple(float(v) for v in (np.asarray(good) + 1e-3 * alpha) / np.linalg.norm(np.asarray(good) + 1e-3 * alpha))
+    cases = {
+        "no agent 4 in this run": phi_msg(4, 0, 0.0, good),
+        "|phi| = 1e+200": phi_msg(2, 0, 0.0, (1e200, 0.0, 0.0)),
+        "|phi| = 0,": phi_msg(2, 0, 0.0, (0.0, 0.0, 0.0)),
+        "alpha . phi = 0.001": phi_msg(2, 0, 0.0, off_plane),  # type: ignore[arg-type]
+    }
+    for says, msg in cases.items():
+        problem = core.check_phi(msg)
+        assert problem is not None and says in problem, (says, problem)
+    # Within the tolerance a bearing is taken (rounding in another sender's arithmetic).
+    nudged = tuple(float(v) * (1 + 1e-9) for v in good)
+    assert core.check_phi(phi_msg(2, 0, 0.0, nudged)) is None  # type: ignore[arg-type]

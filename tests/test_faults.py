@@ -242,6 +242,8 @@ BAD_DICTS: list[tuple[Any, str]] = [
     ({"kind": "loss"}, r"fault: loss needs 'p'"),
     ({"kind": "lose", "p": 0.1}, r"fault: unknown fault kind 'lose' \(kinds: loss, burst, "),
     ({"p": 0.1}, r"fault: unknown fault kind None"),
+    ({"kind": {}}, r"fault: unknown fault kind \{\}"),  # not hashable: refused, not a TypeError
+    ({"kind": ["loss"]}, r"fault: unknown fault kind \[.loss.\]"),
     ("loss", r"fault: expected a table with a 'kind'"),
     ({"kind": "loss", "p": 0.1, "prob": 0.2}, r"fault: loss has no field 'prob' \(fields: p, agent, link, for, at\)"),
     ({"kind": "burst", "p_gb": 0.1, "p": 0.2}, r"fault: burst has no field 'p' \(fields: p_gb, p_bg, loss_bad, loss_good, agent,"),

@@ -79,6 +79,7 @@ def world_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
         (k.target_out, target(t=math.inf), "finite"),
         (k.target_out, msgpack.packb([1, 2, 3]), "expected a msgpack map"),
         (k.target_out, phi(), "kind"),  # a valid message of the wrong kind
+        (k.tick_out(999), tick(src=999), "no agent 999 in this run"),  # well formed, from no agent of the run
     ]
 
 
@@ -89,6 +90,8 @@ def agent_inputs(k: Keys, j: int) -> list[tuple[str, bytes, str]]:
         (k.phi_in(j), phi(src=0), "'src'"),
         (k.phi_in(j), phi(v="1"), "schema version"),
         (k.phi_in(j), phi(extra=True), "unexpected"),
+        (k.phi_in(j), phi(src=3 if j != 3 else 2, phi=[1e200, 0.0, 0.0]), "not a unit vector in the target plane"),
+        (k.phi_in(j), phi(src=999), "no agent 999 in this run"),
         (k.target_in(j), target(p=[math.nan, 0.0, 0.0]), "finite"),
         (k.target_in(j), target(v=0), "schema version"),
         (k.target_in(j), OVERSIZED, "over the limit"),

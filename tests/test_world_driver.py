@@ -417,6 +417,16 @@ def test_malformed_input_is_counted_and_changes_nothing(rig: Rig) -> None:
     assert rig.records("sent")[0]["range"] == [1]
 
 
+def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None:
+    # Agent 999 would become a receiver with no delivery key: the next target state would crash the world.
+    rig.put(rig.keys.tick_out(999), M.encode(M.TickMsg(999, 0, 0.0, (-1.0, 2.0, 0.0), (1.0, 0.0, 0.0))))
+    [event] = rig.events("malformed")
+    assert event["reason"] == "field 'src': no agent 999 in this run (its agents are 1..3)"
+    assert rig.world.relay.agents == [1, 2, 3] and rig.records("sent") == []
+    rig.target(0, 0.0)
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(j) for j in (1, 2, 3)]
+
+
 def test_the_world_declares_one_output_per_agent_and_kind(rig: Rig) -> None:
     assert {k for k, _ in rig.session.subscribers} == {rig.keys.tick_out_all, rig.keys.target_out}
     assert set(rig.world.out) == {(kind, j) for kind in ("phi", "target") for j in (1, 2, 3)}

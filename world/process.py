@@ -95,6 +95,7 @@ class World:
         self.ticks = TickMonitor(sc.control_dt, phases, float(sc.raw["time"]["scale"]))
         self.target_p: tuple[float, float, float] | None = None
         self.until = sc.duration + GRACE
+        self.n_agents = sc.n
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -153,6 +154,9 @@ class World:
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
+                continue
+            if msg.src > self.n_agents:  # no such receiver: it would have no delivery key
+                node.refuse(key, f"field 'src': no agent {msg.src} in this run (its agents are 1..{self.n_agents})")
                 continue
             self.relay.update_pose(msg.src, msg.p, msg.t)
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
