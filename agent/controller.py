@@ -30,6 +30,12 @@ import numpy as np
 from swarm import law as L
 
 BEARING_TOLERANCE = 1e-6  # how far from unit norm, and from the target plane, a received phi^alpha may be
+# What a received message may claim at most, by this agent's clock: a stamp or sequence number
+# further ahead (a forged seq of 2**63 would make every genuine message after it look old), a
+# target farther or faster than any run has (1e308 m overflows the law).
+AHEAD = 60.0  # simulated seconds
+POSITION_BOUND = 1e6  # metres, per component
+SPEED_BOUND = 1e4  # m/s, per component
 from swarm.messages import PhiMsg, TargetMsg
 from swarm.records import agent_tick_record
 from swarm.scenario import Scenario
@@ -63,11 +69,15 @@ class AgentCore:
         # starts from that time (u_d is a function of t alone, so this is a cache, not a state).
         self._ud_last: tuple[float, tuple[Callable[[float], Any], ...], np.ndarray] | None = None
 
-    def check_phi(self, msg: PhiMsg) -> str | None:
+    def check_phi(self, msg: PhiMsg, now: float) -> str | None:
         """Why a delivered phi^alpha cannot be a neighbour's, or None. A phi^alpha is a unit vector
-        in the target plane, from an agent of this run: anything else is refused before it steers."""
+        in the target plane, from an agent of this run, sent by now: anything else is refused
+        before it steers."""
         if msg.src > self.scenario.n:
             return f"field 'src': no agent {msg.src} in this run (its agents are 1..{self.scenario.n})"
+        ahead = _ahead(msg.t, msg.seq, float(self.scenario.raw["time"]["control_rate"]), now)
+        if ahead is not None:
+            return ahead
         x, y, z = msg.phi
         a = self.params.alpha
         norm = math.hypot(x, y, z)  # (no overflow for huge components)
@@ -76,6 +86,13 @@ class AgentCore:
             return (f"field 'phi': not a unit vector in the target plane (|phi| = {norm:.6g}, "
                     f"alpha . phi = {along:.6g})")
         return None
+
+    def check_target(self, msg: TargetMsg, now: float) -> str | None:
+        """Why a delivered target state cannot be the target's, or None: bounded, and sent by now."""
+        for field, vector, bound in (("p", msg.p, POSITION_BOUND), ("vel", msg.v, SPEED_BOUND)):
+            if max(abs(c) for c in vector) > bound:
+                return f"field {field!r}: {list(vector)} is beyond {bound:g} in a component"
+        return _ahead(msg.t, msg.seq, float(self.scenario.raw["target"]["rate"]), now)
 
     def on_phi(self, msg: PhiMsg, t_recv: float) -> None:
         """A neighbour's phi^alpha arrived (relayed by the world)."""
@@ -152,3 +169,13 @@ class AgentCore:
         record["rx"] = received
         record["target_age"] = age
         return record, law.phi_array
+
+
+def _ahead(t: float, seq: int, rate: float, now: float) -> str | None:
+    """Why a message stamped ``t`` with sequence number ``seq`` (one per period at ``rate`` Hz)
+    cannot have been sent by ``now``, or None."""
+    if t > now + AHEAD:
+        return f"field 't': stamped {t - now:.6g} s ahead of this agent's clock (at most {AHEAD:g})"
+    if seq > (now + AHEAD) * rate + 2:
+        return f"field 'seq': {seq} is ahead of any tick by t = {now:.3f} (at most {AHEAD:g} s ahead)"
+    return None

@@ -75,8 +75,7 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        self.phi_key = node.keys.phi_in(i)
-        self.phi_sub = node.subscribe_polled(self.phi_key)
+        self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
         self.target_sub = node.subscribe_polled(node.keys.target_in(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
@@ -84,22 +83,24 @@ class AgentProcess:
 
     def _take_input(self) -> bool:
         """Take in every copy waiting; True if the world's end of input was among them (its
-        ``stop`` on the phi key follows its last copy: one link, in order). The receive time is
-        read after the take, so that it is never before a copy arrived, however long the
+        ``stop`` on the phi key follows its last copy: one link, in order). What cannot be a
+        target state or a neighbour's phi^alpha is refused (AgentCore.check_*). The receive time
+        is read after the take, so that it is never before a copy arrived, however long the
         process was held off the CPU in between."""
-        targets = self.node.take_batches(self.target_sub, ("target",))
-        phis = self.node.take_batches(self.phi_sub, ("phi", "stop"))
+        before = self.node.now()
+        core = self.core
+        targets = self.node.take_batches(self.target_sub, ("target",), lambda m: core.check_target(m, before))
+        phis = self.node.take_batches(self.phi_sub, ("phi", "stop"),
+                                      lambda m: core.check_phi(m, before) if m.kind == "phi" else None)
         now = self.node.now()
         for msg in targets:
-            self.core.on_target(msg, now)
+            core.on_target(msg, now)
         ended = False
         for msg in phis:
-            if msg.kind != "phi":
-                ended = True
-            elif (problem := self.core.check_phi(msg)) is not None:
-                self.node.refuse(self.phi_key, problem)
+            if msg.kind == "phi":
+                core.on_phi(msg, now)
             else:
-                self.core.on_phi(msg, now)
+                ended = True
         return ended
 
     def _on_world_token(self, sample: Any) -> None:

@@ -199,17 +199,22 @@ class Node:
         self._undeclare.append(sub)
         return sub
 
-    def take_batches(self, sub: zenoh.Subscriber, kinds: tuple[str, ...]) -> list[Any]:
+    def take_batches(
+        self, sub: zenoh.Subscriber, kinds: tuple[str, ...], check: Callable[[Any], str | None] | None = None
+    ) -> list[Any]:
         """Every valid message of ``kinds`` waiting on a polled subscriber, in order (batches
-        unpacked); the bad ones are refused."""
+        unpacked); the bad ones are refused, in the order they came. ``check(msg)`` says what else
+        is wrong with a well-formed message (its content), or None."""
         out: list[Any] = []
         key = ""
         while (sample := sub.try_recv()) is not None:
             key = key or str(sub.key_expr)  # one subscription, one key (named only when something is refused)
-            out += self.accept_batch(key, sample.payload.to_bytes(), kinds)
+            out += self.accept_batch(key, sample.payload.to_bytes(), kinds, check)
         return out
 
-    def accept_batch(self, key: str, payload: bytes, kinds: tuple[str, ...]) -> list[Any]:
+    def accept_batch(
+        self, key: str, payload: bytes, kinds: tuple[str, ...], check: Callable[[Any], str | None] | None = None
+    ) -> list[Any]:
         """The valid messages of ``kinds`` in a batch, in order; each bad one refused alone."""
         good = []
         for item in M.decode_batch(payload):
@@ -217,6 +222,8 @@ class Node:
                 self.refuse(key, item.reason)
             elif item.kind not in kinds:
                 self.refuse(key, f"field 'kind': expected one of {', '.join(kinds)}, got {item.kind!r}")
+            elif check is not None and (problem := check(item)) is not None:
+                self.refuse(key, problem)
             else:
                 good.append(item)
         return good

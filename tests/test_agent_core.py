@@ -253,7 +253,7 @@ def test_fakewall_sleep_never_goes_back() -> None:
 def test_a_received_phi_must_be_a_bearing_from_an_agent_of_the_run(scenario: Scenario) -> None:
     core = AgentCore(1, scenario)
     good = near_bearing(core, 0.3)
-    assert core.check_phi(phi_msg(2, 0, 0.0, good)) is None
+    assert core.check_phi(phi_msg(2, 0, 0.0, good), 0.0) is None
     alpha = core.params.alpha_vec
     off_plane = tuple(float(v) for v in (np.asarray(good) + 1e-3 * alpha) / np.linalg.norm(np.asarray(good) + 1e-3 * alpha))
     cases = {
@@ -261,10 +261,29 @@ def test_a_received_phi_must_be_a_bearing_from_an_agent_of_the_run(scenario: Sce
         "|phi| = 1e+200": phi_msg(2, 0, 0.0, (1e200, 0.0, 0.0)),
         "|phi| = 0,": phi_msg(2, 0, 0.0, (0.0, 0.0, 0.0)),
         "alpha . phi = 0.001": phi_msg(2, 0, 0.0, off_plane),  # type: ignore[arg-type]
+        # A forged seq of 2**63 would make every genuine message of agent 2 look old: refused.
+        "field 'seq': 9223372036854775808 is ahead of any tick": phi_msg(2, 2**63, 0.0, good),
+        "field 't': stamped 1e+300 s ahead": phi_msg(2, 0, 1e300, good),
     }
     for says, msg in cases.items():
-        problem = core.check_phi(msg)
+        problem = core.check_phi(msg, 0.0)
         assert problem is not None and says in problem, (says, problem)
     # Within the tolerance a bearing is taken (rounding in another sender's arithmetic).
     nudged = tuple(float(v) * (1 + 1e-9) for v in good)
-    assert core.check_phi(phi_msg(2, 0, 0.0, nudged)) is None  # type: ignore[arg-type]
+    assert core.check_phi(phi_msg(2, 0, 0.0, nudged), 0.0) is None  # type: ignore[arg-type]
+
+
+def test_a_received_target_state_must_be_bounded_and_sent_by_now(scenario: Scenario) -> None:
+    core = AgentCore(1, scenario)
+    rate = float(scenario.raw["target"]["rate"])
+    assert core.check_target(target(10.0, seq=int(10 * rate)), now=10.0) is None
+    assert core.check_target(target(69.0, seq=int(69 * rate)), now=10.0) is None  # within a minute: a skewed clock
+    cases = {
+        "field 'p': [1e+307, 0.0, 0.0] is beyond 1e+06": target(10.0, p=(1e307, 0.0, 0.0)),
+        "field 't': stamped 1e+300 s ahead": target(1e300),
+        "field 'seq': 9223372036854775808 is ahead of any tick by t = 10.000": target(10.0, seq=2**63),
+        "field 'vel'": TargetMsg(src="target", seq=0, t=0.0, p=(0.0, 0.0, 0.0), v=(0.0, -2e4, 0.0)),
+    }
+    for says, msg in cases.items():
+        problem = core.check_target(msg, now=10.0)
+        assert problem is not None and says in problem, (says, problem)
