@@ -106,6 +106,7 @@ UNEXPLAINED: dict[str, str] = {
     "target_missing_outcome": "a target state has no outcome record for some agent",
     "target_outcome_without_state": "an outcome record for a target state the target never logged",
     "target_conflicting_outcomes": "a target state's copy to one agent has several outcomes",
+    "missing_log": "a process's log file is missing: what it recorded cannot be checked",
 }
 """Kinds of unexplained item: each is an error in some process's accounts."""
 
@@ -278,6 +279,7 @@ class RunRecords:
     agents: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
     world: list[dict[str, Any]] = field(default_factory=list)
     target: list[dict[str, Any]] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)  # logs the run should have and has not, e.g. "logs/world.jsonl"
 
     @classmethod
     def from_dir(cls, path: str | Path) -> RunRecords:
@@ -304,7 +306,9 @@ class RunRecords:
         world = list(iter_jsonl(world_log)) if world_log.exists() else []
         target = [r for r in iter_jsonl(target_log) if r.get("kind") in ("state", "event")] if target_log.exists() else []
         duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
-        return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target)
+        expected = [world_log, target_log, *(logs / f"agent-{i}.jsonl" for i in range(1, n + 1))]
+        missing = [f"logs/{p.name}" for p in expected if not p.exists()]
+        return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target, missing=missing)
 
 
 def check_run(data: RunData, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
@@ -410,6 +414,8 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     AccountingReport
     """
     f = _Findings()
+    for name in rec.missing:
+        f.bad("missing_log", f"{name} is missing", {"log": name})
     ids = set(range(1, rec.n + 1))
     world = worldlog.per_copy(rec.world)
     world_stop = _stop_time(world)

@@ -190,6 +190,8 @@ def _fault_table(faults) -> str:
 def cmd_fault(args: argparse.Namespace) -> int:
     import json
 
+    import zenoh
+
     from swarm import faults
     from swarm.transport import Keys, TransportOptions, open_session
 
@@ -210,8 +212,13 @@ def cmd_fault(args: argparse.Namespace) -> int:
         fault = faults.from_words(words, agent=args.agent, link=args.link, duration=args.duration, n_agents=n)
         request = {"op": "apply", "fault": fault.to_dict()}
     keys = Keys(run.run_id)
-    with open_session(TransportOptions(connect=(run.manifest["endpoint"],))) as session:
-        replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
+    try:
+        with open_session(TransportOptions(connect=(run.manifest["endpoint"],))) as session:
+            replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
+    except zenoh.ZError:
+        # The manifest still says running, but nobody answers: the launcher died without finishing it.
+        raise CliError(f"run {run.run_id} is not running: nothing answers at {run.manifest['endpoint']} "
+                       "(its launcher is gone; its manifest still says 'running')") from None
     answers = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
     if not answers:
         print(f"swarm fault: error: no acknowledgement from run {run.run_id} within {args.timeout:g} s", file=sys.stderr)

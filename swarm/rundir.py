@@ -86,7 +86,12 @@ def create(scenario: Scenario, *, kind: str, mode: str, out: Path | None = None,
     path = out if out is not None else base / run_id
     if path.exists() and any(path.iterdir()):
         raise FileExistsError(f"run directory {path} already exists and is not empty")
-    (path / "logs").mkdir(parents=True, exist_ok=True)
+    path.mkdir(parents=True, exist_ok=True)
+    try:
+        # The claim: of two runs started with the same --out at once, exactly one makes logs/.
+        (path / "logs").mkdir()
+    except FileExistsError:
+        raise FileExistsError(f"run directory {path} was just taken by another run") from None
     (path / "scenario.toml").write_text(scenario.to_toml(), encoding="utf-8")
     run = RunDir(
         path,

@@ -1177,14 +1177,27 @@ def test_the_number_of_agents_comes_from_the_manifest_or_the_logs(tmp_path: Path
 
 
 def test_a_run_directory_with_missing_logs_gathers_what_there_is(tmp_path: Path) -> None:
-    """A run killed before its processes logged anything: no logs, no agents, nothing to balance."""
+    """A run killed before its processes logged anything: nothing to balance, and the check names
+    the logs that are missing rather than calling an empty run balanced."""
     path = write_run(RunRecords(n=0), tmp_path / "run", n_agents=0)
     for log in (path / "logs").glob("*.jsonl"):
         log.unlink()
     gathered = RunRecords.from_dir(path)
     assert (gathered.n, gathered.agents, gathered.world, gathered.target) == (0, {}, [], [])
+    assert gathered.missing == ["logs/world.jsonl", "logs/target.jsonl"]
     report = check_run(load_run(path), slack=0.25)
-    assert report.ok and report.slack == 0.25 and report.counts.sent == 0
+    assert not report.ok and report.slack == 0.25 and report.counts.sent == 0
+    assert [x.text for x in report.unexplained["missing_log"]] == [
+        "logs/world.jsonl is missing", "logs/target.jsonl is missing"]
+    assert list(report.unexplained) == ["missing_log"]
+
+
+def test_a_missing_agent_log_is_named(tmp_path: Path) -> None:
+    rec, _ = simulate(plan_for("world_early", world_lag=0.03))
+    path = write_run(rec, tmp_path / "run")
+    (path / "logs" / "agent-2.jsonl").unlink()
+    report = check_run(load_run(path))
+    assert [x.text for x in report.unexplained["missing_log"]] == ["logs/agent-2.jsonl is missing"]
 
 
 @pytest.mark.parametrize(("scenario", "duplicate"), [({}, 0.0), ({"network": {}}, 0.0),

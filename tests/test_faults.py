@@ -756,3 +756,17 @@ def test_control_failures_are_reported_not_raised() -> None:
         ("agent/1", {"op": "clear", "id": fc.asked[0][1]["fault"]["id"]}),
     ]
     assert fc.handle({"op": "list"})["active"] == []
+
+
+def test_swarm_fault_on_a_run_whose_launcher_died_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from swarm import cli, rundir
+    from swarm.transport import free_loopback_port
+
+    run = rundir.create(load("quick"), kind="emulation", mode="wall", out=tmp_path / "run")
+    endpoint = f"tcp/127.0.0.1:{free_loopback_port()}"  # nothing listens there: the launcher was killed
+    run.manifest.update(status="running", endpoint=endpoint)
+    run.save_manifest()
+    assert cli.main(["fault", str(run.path), "list"]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"swarm fault: error: run run is not running: nothing answers at {endpoint} "
+                   "(its launcher is gone; its manifest still says 'running')\n")

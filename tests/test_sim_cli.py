@@ -173,3 +173,41 @@ def test_scenarios_show_prints_toml_that_loads_back(tmp_path: Path, capsys: pyte
     path = tmp_path / "shown.toml"
     path.write_text(capsys.readouterr().out)
     assert scenario.load(path).raw == scenario.load("paper-case2").raw
+
+
+def test_of_runs_started_at_once_with_the_same_out_exactly_one_gets_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import threading
+
+    from swarm import rundir
+    from swarm.scenario import load
+
+    scenario, out = load("quick"), tmp_path / "same"
+    runs = 8
+    # Every run looks before any claims: the worst interleaving, every time.
+    looked = threading.Barrier(runs)
+    exists = Path.exists
+
+    def exists_then_wait(self: Path) -> bool:
+        answer = exists(self)
+        if self == out:
+            looked.wait(timeout=10)
+        return answer
+
+    monkeypatch.setattr(Path, "exists", exists_then_wait)
+    won: list[Path] = []
+    lost: list[str] = []
+
+    def claim() -> None:
+        try:
+            won.append(rundir.create(scenario, kind="ideal", mode="sampled", out=out).path)
+        except FileExistsError as exc:
+            lost.append(str(exc))
+
+    threads = [threading.Thread(target=claim) for _ in range(runs)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert won == [out] and lost == ["run directory " + str(out) + " was just taken by another run"] * (runs - 1)
