@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from swarm import worldlog
-from swarm.logfile import iter_jsonl
+from swarm.logfile import LogFormatError, iter_jsonl
 from swarm.rundir import open_existing
 
 
@@ -87,9 +87,12 @@ def load_run(path: str | Path) -> RunData:
     for log in sorted(run.logs.glob("agent-*.jsonl")):
         ident = int(log.stem.split("-", 1)[1])
         records = list(iter_jsonl(log))
-        agents[ident] = _agent_track(ident, [r for r in records if r.get("kind") == "tick"])
+        ticks = [r for r in records if r.get("kind") == "tick"]
+        _check_fields(log, "tick", ticks, TICK_FIELDS)
+        agents[ident] = _agent_track(ident, ticks)
         events.extend(r for r in records if r.get("kind") == "event")
     target_records = [r for r in _maybe(run.role_log("target")) if r.get("kind") == "state"]
+    _check_fields(run.role_log("target"), "state", target_records, STATE_FIELDS)
     target = TargetTrack(
         t=np.array([r["t"] for r in target_records], dtype=float),
         p=np.array([r["p"] for r in target_records], dtype=float).reshape(-1, 3),
@@ -104,6 +107,32 @@ def load_run(path: str | Path) -> RunData:
 
 def _maybe(path: Path) -> list[dict[str, Any]]:
     return list(iter_jsonl(path)) if path.exists() else []
+
+
+# What the loader reads of each record: "num" a number, "vec" 3 numbers, "list" a list.
+TICK_FIELDS = {"t": "num", "p": "vec", "u": "vec", "u1": "vec", "u2": "vec", "u3": "vec", "phi": "vec",
+               "plane": "num", "radial": "num", "nbrs": "list", "pseudo": "list", "violation": "list",
+               "saturated": "list"}
+STATE_FIELDS = {"t": "num", "p": "vec", "v": "vec"}
+
+
+def _is_num(x: Any) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _check_fields(log: Path, kind: str, recs: list[dict[str, Any]], fields: dict[str, str]) -> None:
+    """Raise LogFormatError naming the log, the record and the field, for the first record that
+    lacks a field the loader reads or has it in the wrong shape (never a KeyError from deep inside)."""
+    for n, r in enumerate(recs, 1):
+        for name, shape in fields.items():
+            x = r.get(name)
+            ok = (_is_num(x) if shape == "num" else isinstance(x, list) and (
+                shape == "list" or (len(x) == 3 and all(_is_num(v) for v in x))))
+            if not ok:
+                what = "has no" if name not in r else "has a malformed"
+                at = f" (t={r['t']:g})" if _is_num(r.get("t")) else ""
+                raise LogFormatError(f"{log}: {kind} record {n}{at} {what} field {name!r}"
+                                     + ("" if name not in r else f": {str(x)[:60]}"))
 
 
 def _agent_track(ident: int, recs: list[dict[str, Any]]) -> AgentTrack:

@@ -211,3 +211,20 @@ def test_of_runs_started_at_once_with_the_same_out_exactly_one_gets_it(
     for t in threads:
         t.join()
     assert won == [out] and lost == ["run directory " + str(out) + " was just taken by another run"] * (runs - 1)
+
+
+@pytest.mark.parametrize(("bad", "says"), [
+    ('{"kind":"tick","t":1.0}', "tick record 152 (t=1) has no field 'p'"),
+    ('{"kind":"tick","t":1.0,"p":[0,0],"u":[0,0,0]}', "tick record 152 (t=1) has a malformed field 'p': [0, 0]"),
+])
+def test_a_log_record_missing_a_field_is_named_not_a_traceback(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], bad: str, says: str
+) -> None:
+    out = tmp_path / "run"
+    assert cli.main(["sim", "quick", "--set", "time.duration=1.5", "--out", str(out), "--quiet"]) == 0
+    with (out / "logs" / "agent-2.jsonl").open("a") as f:
+        f.write(bad + "\n")
+    capsys.readouterr()
+    for command in (["analyze", str(out)], ["export", "--csv", str(tmp_path / "csv"), str(out)]):
+        assert cli.main(command) == 2
+        assert capsys.readouterr().err == f"swarm {command[0]}: error: {out}/logs/agent-2.jsonl: {says}\n"
