@@ -495,6 +495,9 @@ class LiveStatus:
                 ((float(np.linalg.norm(poses[a] - poses[b])), a, b) for k, a in enumerate(ids) for b in ids[k + 1 :]),
             )
             parts.append(f"closest pair {best[1]}-{best[2]} {best[0]:.3f} m")
+        refused = w.get("refused")
+        if isinstance(refused, int) and not isinstance(refused, bool) and refused > 0:
+            parts.append(f"refused {refused} malformed")  # by the world; each process logs its own (event "malformed")
         load = self.recent_load()
         if load.overloaded:
             parts.append(load.text())

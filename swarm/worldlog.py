@@ -109,6 +109,7 @@ from __future__ import annotations
 import math
 import numbers
 import reprlib
+import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -132,13 +133,16 @@ Key = tuple[str, Any, int, int, float]  # (type, src, seq, dst, due)
 Facts = tuple[float, float, Any]  # a scheduled copy's (t_sent, t_recv, distance)
 
 
+MAX_FLOAT_INT = int(sys.float_info.max)
+
+
 def _number(x: Any) -> bool:
     """A finite real number (int, float, numpy's), not a bool."""
     t = type(x)
     if t is float:
         return math.isfinite(x)
     if t is int:
-        return True
+        return abs(x) <= MAX_FLOAT_INT  # JSON reads any int; one past a float's range would overflow below
     return isinstance(x, numbers.Real) and not isinstance(x, bool) and math.isfinite(x)
 
 

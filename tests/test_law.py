@@ -21,7 +21,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from swarm import law as L
@@ -373,6 +373,20 @@ def test_lyapunov_derivatives_match_eqs_43_44_46(state) -> None:
 
 @SLOW
 @given(states(TRAJECTORY_PARAMS, n=(1, 4), min_pseudo=0.75, radius=(0.8, 2.5)))
+@example(
+    state=(L.LawParams(alpha=(0.0, 0.0, 1.0),
+      rho=2.0,
+      k0=3.0,
+      k1=1.0,
+      k2=2.0,
+      k3=1.0,
+      barrier=L.LogBarrier(delta=0.25, guard=1.0),
+      u_max=None,
+      axis_eps=1e-09),
+     np.array([[0., 2., 0.]]),
+     np.array([0., 0., 0.]),
+     np.array([0., 0., 0.])),
+)  # starts exactly on the circle: the error is only the integrator's
 def test_plane_and_radius_errors_decay_exponentially(state) -> None:
     """Because the three fields are orthogonal, each agent's plane error obeys
     e_dot = -k1 e and its radius error r_dot = -k2 (r - rho) exactly (the
@@ -381,8 +395,10 @@ def test_plane_and_radius_errors_decay_exponentially(state) -> None:
     t, outs, _ = trajectory(prm, p, tp, ut, all_pairs(len(p)))
     plane = np.array([o.plane_error for o in outs])
     radius = np.array([o.radial for o in outs]) - prm.rho
-    np.testing.assert_allclose(plane, np.outer(np.exp(-prm.k1 * t), plane[0]), rtol=1e-8, atol=1e-12)
-    np.testing.assert_allclose(radius, np.outer(np.exp(-prm.k2 * t), radius[0]), rtol=1e-8, atol=1e-12)
+    # atol: RK4 carries an agent round the circle with an error of about 1e-12 m per 250 steps (an agent that
+    # starts on it, with zero error to decay, drifts that much); 1e-10 is that with margin, far below any decay.
+    np.testing.assert_allclose(plane, np.outer(np.exp(-prm.k1 * t), plane[0]), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(radius, np.outer(np.exp(-prm.k2 * t), radius[0]), rtol=1e-8, atol=1e-10)
 
 
 @SLOW

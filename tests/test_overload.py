@@ -127,6 +127,10 @@ def test_the_status_line_takes_ticks_lag_and_poses_from_the_worlds_status() -> N
     world(ticks={"recent": "many", "run": [1, 2]}, lag="late", poses={"x": [1, 2, 3], "1": [0, 0, float("nan")]})
     assert live.recent_ticks == (20, 4, 5) and live.run_ticks == (40, 4, 5) and live.world_lag == 0.0
     assert live.poses == {}
+    world(refused=3)
+    assert "refused 3 malformed" in live.summary()
+    world(refused="many")
+    assert "refused" not in live.summary()
     live.gone.add(2)
     world(poses={"1": [2.0, 0.0, 0.0], "2": [0.0, 2.5, 0.0]})
     assert list(live.poses) == [1]

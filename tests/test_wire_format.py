@@ -756,3 +756,50 @@ def test_random_bytes_never_raise_from_decode_batch(data: bytes) -> None:
 @given(MESSAGES["tick"])
 def test_what_the_world_forwards_of_a_tick_is_its_phi(tick: TickMsg) -> None:
     assert phi_of(tick) == encode(PhiMsg(tick.src, tick.seq, tick.t, tick.phi))
+
+
+def test_a_batch_has_msgpacks_shortest_array_header() -> None:
+    stop = pack(VALID["stop"])
+    for n, header in ((2, b"\x92"), (15, b"\x9f"), (16, b"\xdc\x00\x10"), (MAX_BATCH, b"\xdc\x03\xe8")):
+        payload = encode_batch([stop] * n)
+        assert payload == header + stop * n
+        assert batch_view(decode_batch(payload)) == [decode(stop)] * n
+
+
+def test_a_batch_in_a_32_bit_array_is_read() -> None:
+    # Another sender may use any array header: over MAX_BYTES, a payload that starts with one is a batch.
+    phi = pack(VALID["phi"])
+    n = MAX_BYTES // len(phi) + 1
+    payload = b"\xdd" + n.to_bytes(4, "big") + phi * n
+    assert len(payload) > MAX_BYTES and batch_view(decode_batch(payload)) == [decode(phi)] * n
+
+
+def test_the_size_limits_of_a_batch_are_inclusive() -> None:
+    item = b"\xda" + (MAX_BYTES - 3).to_bytes(2, "big") + b"x" * (MAX_BYTES - 3)  # a string of exactly MAX_BYTES
+    longer = b"\xda" + (MAX_BYTES - 2).to_bytes(2, "big") + b"x" * (MAX_BYTES - 2)
+    at_limit = b"\xdc\x00\x02" + item * 2  # read, then each item refused on its own
+    assert len(at_limit) == 2 * MAX_BYTES + 3
+    assert batch_view(decode_batch(at_limit)) == ["payload: expected a msgpack map, got str"] * 2
+    over = b"\xdc\x00\x02" + item + longer
+    assert batch_view(decode_batch(over)) == [f"payload: {len(over)} bytes is over the limit of {MAX_BYTES} per message"]
+    # MAX_BATCH_BYTES is the largest payload looked at (this one is then one object over MAX_BYTES)
+    assert batch_view(decode_batch(b"\xc1" * MAX_BATCH_BYTES)) == [
+        f"payload: {MAX_BATCH_BYTES} bytes is over the limit of {MAX_BYTES}"]
+
+
+def test_batch_parser_errors_are_named_as_decode_names_them() -> None:
+    for junk in (b"\xc1", b"", pack({1: 2}), pack({"v": 1, 2: 2})):
+        with pytest.raises(MalformedMessage) as info:
+            decode(junk)
+        assert batch_view(decode_batch(junk)) == [info.value.reason]
+    assert batch_view(decode_batch(b"\xc1")) == ["payload: not one msgpack object (FormatError)"]
+    assert batch_view(decode_batch(pack({1: 2})))[0].startswith(  # type: ignore[union-attr]
+        "payload: not one msgpack object (ValueError: ")  # map keys are strings
+
+
+def test_one_message_alone_is_checked_against_the_expected_kind_and_sender() -> None:
+    phi = pack(VALID["phi"])
+    assert batch_view(decode_batch(phi, expect_kind="pose")) == ["field 'kind': expected 'pose', got 'phi'"]
+    assert batch_view(decode_batch(phi, expect_src=4)) == [
+        f"field 'src': expected 4 (from the key expression), got {VALID['phi']['src']!r}"]
+    assert decode_batch(phi, expect_kind="phi", expect_src=VALID["phi"]["src"]) == [decode(phi)]

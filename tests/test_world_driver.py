@@ -25,6 +25,7 @@ from types import SimpleNamespace
 from typing import Any
 
 import pytest
+import zenoh
 
 from swarm import messages as M
 from swarm import rundir
@@ -80,8 +81,8 @@ class Query:
 
 
 class Publisher:
-    def __init__(self, session: Session, key: str) -> None:
-        self.session, self.key = session, key
+    def __init__(self, session: Session, key: str, congestion_control: Any = None) -> None:
+        self.session, self.key, self.congestion_control = session, key, congestion_control
 
     def put(self, payload: bytes) -> None:
         self.session.published.append((self.key, payload))
@@ -110,7 +111,7 @@ class Session:
         return SimpleNamespace(undeclare=lambda: None)
 
     def declare_publisher(self, key: str, congestion_control: Any = None) -> Publisher:
-        return Publisher(self, key)
+        return Publisher(self, key, congestion_control)
 
     def put(self, key: str, payload: bytes, on_read: Callable[[], None] | None = None) -> int:
         """Hand a sample to every matching subscriber (``*`` matches one chunk); how many got it."""
@@ -366,6 +367,8 @@ def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
     assert target["distance"][1] == pytest.approx(math.sqrt(1.25))
     assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(1), rig.keys.target_in(3)]
     assert rig.world.dropped == {"loss": 1, "blackout": 1}
+    rig.phi(3, 6, 0.25)  # the status counts the drops by reason
+    assert rig.world.dropped == {"loss": 2, "blackout": 1}
 
 
 def test_an_infinite_distance_is_recorded_as_none(rig: Rig) -> None:
@@ -410,7 +413,10 @@ def test_malformed_input_is_counted_and_changes_nothing(rig: Rig) -> None:
     rig.put(rig.keys.tick_out(1), M.encode(M.PhiMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))  # a phi is not a tick
     rig.put(rig.keys.target_out, M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
     rig.put(rig.keys.prefix + "/agent/x/tick", M.encode(M.PoseMsg(1, 0, 0.0, (0.0, 0.0, 0.0))))
-    assert sum(rig.node.malformed.values()) == 6 and len(rig.events("malformed")) == 6
+    assert sum(rig.node.malformed.values()) == 6
+    assert [e["key"] for e in rig.events("malformed")] == [  # each refusal names the key it came on
+        rig.keys.tick_out(2), rig.keys.tick_out(2), rig.keys.tick_out(1), rig.keys.tick_out(1), rig.keys.target_out,
+        rig.keys.prefix + "/agent/x/tick"]
     assert rig.records("sent") == [] and rig.records("out") == [] and rig.deliveries() == []
     assert rig.world.relay.pose(1) == (-1.0, 2.0, 0.0) and rig.world.relay.pose(2) == (1.0, 2.0, -0.5)
     rig.phi(2, 1, 0.0)  # a good one still goes through
@@ -427,12 +433,31 @@ def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None
     assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(j) for j in (1, 2, 3)]
 
 
+def test_one_pass_relays_every_message_waiting_at_one_receive_time(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r = make_rig(tmp_path, monkeypatch)
+    r.world._setup()  # not stepping: the samples wait in the inbox for one pass of the loop
+    r.target(1, 0.25)
+    r.put(r.keys.tick_out(1), b"\x00not msgpack")
+    r.put(r.keys.tick_out(999), M.encode(M.TickMsg(999, 0, 0.25, (-1.0, 2.0, 0.0), (1.0, 0.0, 0.0))))  # no such agent
+    r.phi(2, 3, 0.25)
+    r.at_time(0.5)
+    assert r.world.step() == 0.5
+    assert [(s["type"], s["src"], s["t_recv"]) for s in r.records("sent")] == [("target", "target", 0.5), ("phi", 2, 0.5)]
+    assert [e["key"] for e in r.events("malformed")] == [r.keys.tick_out(1), r.keys.tick_out(999)]  # each refused alone
+    assert [k for k, _ in r.deliveries()] == [r.keys.target_in(j) for j in (1, 2, 3)] + [r.keys.phi_in(3)]
+
+
 def test_the_world_declares_one_output_per_agent_and_kind(rig: Rig) -> None:
     assert {k for k, _ in rig.session.subscribers} == {rig.keys.tick_out_all, rig.keys.target_out}
     assert set(rig.world.out) == {(kind, j) for kind in ("phi", "target") for j in (1, 2, 3)}
     for (kind, j), pub in rig.world.out.items():
         assert pub.key == (rig.keys.phi_in(j) if kind == "phi" else rig.keys.target_in(j))  # type: ignore[attr-defined]
+        assert pub.congestion_control == zenoh.CongestionControl.BLOCK  # type: ignore[attr-defined]  # no copy dropped
     assert rig.world.status_pub.key == rig.keys.status_world  # type: ignore[attr-defined]
+    # A status may be skipped rather than hold up the loop.
+    assert rig.world.status_pub.congestion_control == zenoh.CongestionControl.DROP  # type: ignore[attr-defined]
     assert list(rig.session.queryables) == [rig.keys.fault_node("world")]
 
 
@@ -492,7 +517,7 @@ def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monk
     # Last on every agent's key, behind its copies: the world's end of input (the agents drain until it).
     last = {k: p for k, p in r.session.published if k.endswith("/phi")}
     assert sorted(last) == [r.keys.phi_in(j) for j in (1, 2, 3)]
-    assert all(is_end(p) and M.decode(p).src == "world" for p in last.values())
+    assert all(is_end(p) and (M.decode(p).src, M.decode(p).seq) == ("world", 0) for p in last.values())
 
 
 def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -555,6 +580,9 @@ def test_copies_due_by_the_end_of_the_grace_are_delivered(tmp_path: Path, monkey
     r.inbox.at(2.375, lambda: r.phi(2, 2, 2.375))  # due at 2.625: after it
     r.run()
     assert r.outs() == [(2, 1, 3, UNTIL, UNTIL)]
+    # From 2.375 it sleeps until the copy due at 2.5. At the end of the grace itself it is not yet draining:
+    # it sleeps until the next copy's time (2.625), and only then polls for the input to go quiet.
+    assert r.inbox.waits[-3:] == [0.0625, 0.0625, process.QUIET / 2]
     [in_flight] = r.records("in_flight")
     assert (in_flight["type"], in_flight["src"], in_flight["seq"], in_flight["dst"]) == ("phi", [2], [2], [3])
 
@@ -582,14 +610,15 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
     r.inbox.at(1.25, lambda: r.phi(2, 3, 1.25))
     r.run()
     [in_flight] = r.records("in_flight")
-    assert in_flight == {"kind": "in_flight", "type": "phi", "t": in_flight["t"], "dst": [2, 2], "src": [3, 3],
-                         "seq": [9, 9], "due": [5.75, 5.75]}
     full = r.statuses()
+    assert in_flight == {"kind": "in_flight", "type": "phi", "t": full[-1]["t"], "dst": [2, 2], "src": [3, 3],
+                         "seq": [9, 9], "due": [5.75, 5.75]}  # listed when the world stopped
     # Beside the counters: the agents' ticks (last window, whole run), the latest poses and the target.
     assert full[-1]["ticks"] == {"recent": [2, 2, 0], "run": [2, 2, 0]}  # two ticks, both stamped long after their time
     assert full[-1]["poses"] == {"1": [-1.0, 2.0, 0.0], "2": [1.0, 2.0, -0.5], "3": [2.0, 2.0, -1.0]}
     assert full[-1]["target"] is None  # no target state came
-    statuses = [{k: v for k, v in st.items() if k not in ("ticks", "poses", "target")} for st in full]
+    assert full[-1]["refused"] == 0  # malformed inputs the world refused
+    statuses = [{k: v for k, v in st.items() if k not in ("ticks", "poses", "target", "refused")} for st in full]
     idle = {"lag": 0.0, "input_lag": 0.0, "put_wait": 0.0}
     assert statuses[0] == {"t": 0.0, "delivered": 0, "sent": 0, "dropped": {}, "in_flight": 0, **idle}
     final = statuses.pop()
@@ -598,6 +627,31 @@ def test_status_messages_and_in_flight_copies_at_the_end(tmp_path: Path, monkeyp
     # While running: at the start, then at the first wake-up at least STATUS_PERIOD wall seconds after the last.
     assert [s["t"] for s in statuses] == [0.0, 1.0, 2.25, 3.25]  # the last while draining
     assert statuses[1] == {"t": 1.0, "delivered": 0, "sent": 1, "dropped": {}, "in_flight": 2, **idle}
+
+
+def test_the_status_has_the_target_and_judges_each_tick_at_its_agents_phase(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r = make_rig(tmp_path, monkeypatch, "time.phase=spread")  # agent i ticks at k dt + (i - 1) dt / 3
+    sc = r.node.scenario
+    for i in (1, 2, 3):  # tick 5 of each agent, on time at its own phase
+        r.inbox.at(0.125 * i, lambda i=i: r.phi(i, 5, 5 * sc.control_dt + float(sc.phase_offsets[i - 1])))
+    r.inbox.at(0.5, lambda: r.target(0, 0.5, p=(0.5, 2.0, 0.0)))
+    r.run()
+    final = r.statuses()[-1]
+    assert final["ticks"] == {"recent": [3, 0, 0], "run": [3, 0, 0]}
+    assert final["target"] == [0.5, 2.0, 0.0]  # the latest target state heard
+
+
+def test_target_copies_still_queued_at_the_end_have_their_in_flight_record(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    r = make_rig(tmp_path, monkeypatch, "network.target_delay=5.0")
+    r.inbox.at(0.5, lambda: r.target(2, 0.5))
+    r.run()
+    [in_flight] = r.records("in_flight")
+    assert {k: in_flight[k] for k in ("type", "dst", "src", "seq", "due")} == {
+        "type": "target", "dst": [1, 2, 3], "src": ["target"] * 3, "seq": [2] * 3, "due": [5.5] * 3}
 
 
 def test_the_loop_stops_at_once_when_told(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -674,6 +728,7 @@ def test_the_command_line(capsys: pytest.CaptureFixture[str], monkeypatch: pytes
 
 def test_a_world_behind_at_the_end_drains_what_still_reaches_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch, "network.delay=0.1")
+    monkeypatch.setattr(process, "QUIET", 0.25)  # a binary fraction: the fake times below are exact
     # A loaded world hears the agents' last ticks after the end: each is relayed and recorded, its
     # copies (due after the end) left in flight; the loop stops once input has been quiet for QUIET.
     r.inbox.at(UNTIL + 0.25, lambda: r.phi(2, 100, 1.9))
@@ -683,15 +738,17 @@ def test_a_world_behind_at_the_end_drains_what_still_reaches_it(tmp_path: Path, 
     assert r.statuses()[-1]["input_lag"] == UNTIL + 0.5 - 1.95  # the last phi reached the world this late
     assert {(src, dst) for i in r.records("in_flight") for src, dst in zip(i["src"], i["dst"])} == {(2, 3), (3, 2)}
     stop = r.node.stop_reason, r.wall.t - r.node.clock.wall_at(UNTIL + 0.5)
-    assert stop[0] == "duration reached" and process.QUIET <= stop[1] <= process.QUIET * 1.5
+    # Polled every QUIET / 2 wall s: it stops at the first poll with QUIET s of quiet, not one later.
+    assert stop == ("duration reached", process.QUIET) and r.inbox.waits[-2:] == [process.QUIET / 2] * 2
 
 
 def test_draining_ends_after_DRAIN_even_if_input_keeps_coming(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     r = make_rig(tmp_path, monkeypatch)
-    monkeypatch.setattr(process, "DRAIN", 0.5)
-    for k in range(40):  # a message every 0.05 wall s after the end, for 1 wall s
-        r.inbox.at(UNTIL + 0.1 * (k + 1), lambda k=k: r.phi(2, 200 + k, 1.9))
+    monkeypatch.setattr(process, "DRAIN", 0.5)  # wall s: 1 sim s
+    for k in range(40):  # a message every 0.0625 wall s after the end, for 2.5 wall s
+        r.inbox.at(UNTIL + 0.125 * (k + 1), lambda k=k: r.phi(2, 200 + k, 1.9))
     r.run()
-    sent_after = [s["t_recv"] for s in r.records("sent")]
-    assert sent_after and max(sent_after) <= UNTIL + (0.5 + process.QUIET) * SCALE
-    assert r.node.stop_reason == "duration reached" and len(sent_after) < 40
+    # Each is relayed, then the drain's length checked: the one at exactly DRAIN wall s after the end
+    # does not end it, the next one does.
+    assert [s["t_recv"] for s in r.records("sent")] == [UNTIL + 0.125 * (k + 1) for k in range(9)]
+    assert r.node.stop_reason == "duration reached"

@@ -153,8 +153,10 @@ def test_records_of_a_run_recorded_per_copy_pass_through_unchanged() -> None:
 def test_a_mapping_that_is_not_a_dict_is_read_and_returned_as_a_dict() -> None:
     from types import MappingProxyType
 
-    got = W.per_copy([MappingProxyType({"kind": "event", "t": 1.0}), MappingProxyType(THE_EXAMPLE[1])])
-    assert got == [{"kind": "event", "t": 1.0}, THE_EXAMPLE[1]] and all(type(r) is dict for r in got)
+    legacy = {"kind": "sent", "type": "phi", "src": 1, "seq": 0, "t_sent": 0.0, "t_recv": 0.0, "range": []}  # per copy
+    got = W.per_copy([MappingProxyType({"kind": "event", "t": 1.0}), MappingProxyType(THE_EXAMPLE[1]),
+                      MappingProxyType(legacy)])
+    assert got == [{"kind": "event", "t": 1.0}, THE_EXAMPLE[1], legacy] and all(type(r) is dict for r in got)
 
 
 def test_sent_records_of_one_type() -> None:
@@ -266,6 +268,23 @@ MALFORMED["a long value is shortened in the text"] = ([sent(src=list(range(100))
 MALFORMED["a type the world does not relay"] = ([sent(type="pose"), out(1, 0.5, (3, 17, 0.5), typ="pose")], [
     "record 1 (sent 'pose' 3:17): unusable type: type='pose'",
     "record 2 (out 'pose' -> 1 at t=0.5): unusable type: type='pose': no copy read"], 0)
+MALFORMED["a sent record without a type is a phi's"] = (
+    [{k: v for k, v in sent(seq="x").items() if k != "type"}], ["record 1 (sent 'phi' 3:'x'): unusable seq: seq='x'"], 0)
+MALFORMED["a sent record's src is no id, its range good"] = (
+    [sent(src=[3], range=[5], dst=[1], due=[None], reason=["loss"], distance=[None])],
+    ["record 1 (sent 'phi' [3]:17): unusable src: src=[3]"], 0)
+MALFORMED["an out record's seq is no list"] = (
+    [out(1, 0.5, (3, 17, 0.5)) | {"seq": 17}], ["record 1 (out 'phi' -> 1 at t=0.5): unusable seq: seq=17: no copy read"], 0)
+MALFORMED["an out record's src is its shortest column"] = (
+    [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), out(1, 0.5, (3, 17, 0.5), (3, 17, 0.6)) | {"src": [3]}],
+    ["record 2 (out 'phi' -> 1 at t=0.5): arrays of unequal length (src 1, seq 2, due 2): the first 1 copies read"], 1)
+MALFORMED["an out record's seq is its shortest column"] = (
+    [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), out(1, 0.5, (3, 17, 0.5), (3, 17, 0.6)) | {"seq": [17]}],
+    ["record 2 (out 'phi' -> 1 at t=0.5): arrays of unequal length (src 2, seq 1, due 2): the first 1 copies read"], 1)
+MALFORMED["an in_flight record's dst is its shortest column"] = (
+    [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), flying(1.0, (3, 17, 1, 0.5), (3, 17, 2, 0.5)) | {"dst": [1]}],
+    ["record 2 (in_flight 'phi' at t=1.0): arrays of unequal length (src 2, seq 2, due 2, dst 1): the first 1 copies "
+     "read"], 1)
 MALFORMED["a phi from a name"] = ([sent(src="3"), out(1, 0.5, ("3", 17, 0.5))], [
     "record 1 (sent 'phi' '3':17): unusable src: src='3'",
     "record 2 (out 'phi' -> 1 at t=0.5): copy 0: src '3', seq 17, dst 1, due 0.5: not a copy"], 0)
@@ -295,6 +314,77 @@ def test_a_malformed_record_keeps_what_is_known_of_its_copy() -> None:
     assert {k: v for k, v in bad.items() if k != "problem"} == {
         "kind": "msg", "type": "phi", "src": 3, "t_sent": 0.34, "outcome": "malformed"}
     assert W.per_copy([sent(seq=None)])[0]["kind"] == "msg"  # replaced: not passed on as a sent record
+
+
+KNOWN: dict[str, tuple[list[Rec], list[Rec], list[str]]] = {
+    # case: (log, each malformed record without its problem, the outcomes of the msg records in order)
+    "a sent record's src is no id": (
+        [sent(src=[3], range=[5])], [{"type": "phi", "seq": 17, "t_sent": 0.34}], ["malformed"]),
+    "a phi from a name": ([sent(src="3")], [{"type": "phi", "seq": 17, "t_sent": 0.34}], ["malformed"]),
+    "a column that is no list": (
+        [sent(dst=1)], [{"type": "phi", "src": 3, "seq": 17, "t_sent": 0.34}], ["malformed"]),
+    "columns of unequal length": (
+        [sent(dst=[1, 2], due=[None, None], reason=["loss"], distance=[None, None])],
+        [{"type": "phi", "src": 3, "seq": 17, "t_sent": 0.34}], ["malformed", "dropped"]),
+    "a dst that is no agent id": (
+        [sent(dst=["1"], due=[None], reason=["loss"], distance=[None])],
+        [{"type": "phi", "src": 3, "seq": 17, "t_sent": 0.34}], ["malformed"]),
+    "a distance that is no number": (
+        [sent(dst=[1], due=[None], reason=["loss"], distance=["far"])],
+        [{"type": "phi", "src": 3, "dst": 1, "seq": 17, "t_sent": 0.34}], ["malformed", "dropped"]),
+    "a copy both scheduled and dropped, then a good one": (
+        [sent(dst=[1, 2], due=[0.5, None], reason=["loss", "rate"], distance=[None, None])],
+        [{"type": "phi", "src": 3, "dst": 1, "seq": 17, "t_sent": 0.34}], ["malformed", "dropped"]),
+    "a due that is no number": (
+        [sent(dst=[1], due=["0.5"], reason=[None], distance=[None])],
+        [{"type": "phi", "src": 3, "dst": 1, "seq": 17, "t_sent": 0.34}], ["malformed"]),
+    "an out record's t is no number": ([out(1, "0.5", (3, 17, 0.5))], [{"type": "phi", "dst": 1}], ["malformed"]),
+    "an out record's type is unknown": ([out(1, 0.5, (3, 17, 0.5), typ="pose")], [{"dst": 1}], ["malformed"]),
+    "an out record to a list of agents": ([out(1, 0.5, (3, 17, 0.5)) | {"dst": [1]}], [{"type": "phi"}], ["malformed"]),
+    "an in_flight record with one dst": ([flying(1.0, (3, 17, 1, 0.5)) | {"dst": 1}], [{"type": "phi"}], ["malformed"]),
+    "an out record's columns of unequal length": (
+        [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), out(1, 0.5, (3, 17, 0.5)) | {"seq": [17, 18]}],
+        [{"type": "phi"}], ["malformed", "delivered"]),
+    "out entries that are no copies": (
+        [out(1, 0.5, ([3], 17, 0.5), (3, 17.0, 0.5), (3, 17, None))],
+        [{"type": "phi", "dst": 1, "seq": 17, "due": 0.5}, {"type": "phi", "src": 3, "dst": 1, "due": 0.5},
+         {"type": "phi", "src": 3, "dst": 1, "seq": 17}], ["malformed"] * 3),
+    "an out entry of a phi from a name": (
+        [out(1, 0.5, ("3", 17, 0.5))], [{"type": "phi", "dst": 1, "seq": 17, "due": 0.5}], ["malformed"]),
+    "an in_flight entry that is no copy": (
+        [flying(1.0, (3, 17, "1", 0.5), typ="target")], [{"type": "target", "src": 3, "seq": 17, "due": 0.5}],
+        ["malformed"]),
+    "an in_flight entry of no message": (  # listed, not delivered: no delivery time
+        [flying(1.0, (3, 17, 1, 0.5))], [{"type": "phi", "src": 3, "dst": 1, "seq": 17, "due": 0.5}], ["malformed"]),
+    "an out entry of no copy, then a good one": (
+        [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), out(1, 0.75, (3, 18, 0.5), (3, 17, 0.5))],
+        [{"type": "phi", "src": 3, "dst": 1, "seq": 18, "due": 0.5, "t_delivered": 0.75}], ["malformed", "delivered"]),
+}
+
+
+@pytest.mark.parametrize("case", list(KNOWN))
+def test_each_malformed_record_keeps_what_is_known_of_its_copy(case: str) -> None:
+    log, known, outcomes = KNOWN[case]
+    got = msgs(W.per_copy(log))
+    assert [{k: v for k, v in r.items() if k != "problem"} for r in got if r["outcome"] == "malformed"] == [
+        {"kind": "msg", **k, "outcome": "malformed"} for k in known]
+    assert [r["outcome"] for r in got] == outcomes
+
+
+def test_an_int_too_large_for_a_float_makes_nothing_raise() -> None:
+    # JSON reads any int; as a time it is a number, or malformed, but never an exception.
+    got = W.per_copy([sent(t_sent=10**400, dst=[1], due=[None], reason=["loss"], distance=[10**400])])
+    assert all(type(r) is dict for r in got) and len(msgs(got)) >= 1
+
+
+def test_a_time_too_large_for_a_float_is_malformed_not_an_overflow() -> None:
+    # A due of 10**400 read as a number would overflow in due - t_recv; it is named instead.
+    big = 10**400
+    got = msgs(W.per_copy([sent(t_recv=0.0, dst=[1], due=[big], reason=[None], distance=[1.0]),
+                           out(1, 1.0, (3, 17, big))]))
+    assert [r["outcome"] for r in got] == ["malformed", "malformed"]
+    assert "is not a number" in got[0]["problem"] and "not a copy" in got[1]["problem"]
+    assert W.delivery(got).malformed == 2
 
 
 def test_a_copy_with_an_unusable_distance_is_read_with_none() -> None:
@@ -480,6 +570,9 @@ def test_records_that_do_not_name_their_copy_count_each_on_their_own() -> None:
     d = W.delivery([{"outcome": "delivered", "latency": 0.1}, {"outcome": "delivered", "latency": 0.2},
                     copy("delivered", src=None), copy("delivered", dst=[2]), copy("delivered", dst=[2])])
     assert (d.delivered, d.duplicates, d.latency) == (5, 0, [0.1, 0.2])
+    for field in ("src", "dst", "seq"):  # any one of them missing
+        d = W.delivery([copy("delivered", **{field: None}), copy("delivered", **{field: None})])
+        assert (d.delivered, d.duplicates) == (2, 0), field
 
 
 def test_malformed_records_are_counted_apart() -> None:

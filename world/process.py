@@ -276,7 +276,8 @@ class World:
         status = {"t": now, **self.counts, "dropped": self.dropped, "in_flight": len(self.relay.in_flight()),
                   "lag": self.lag, "input_lag": self.input_lag, "put_wait": self.put_wait,
                   "ticks": {"recent": [recent.ticks, recent.late, recent.skipped], "run": list(self.ticks.totals)},
-                  "poses": {str(i): self.relay.pose(i) for i in self.relay.agents}, "target": self.target_p}
+                  "poses": {str(i): self.relay.pose(i) for i in self.relay.agents}, "target": self.target_p,
+                  "refused": sum(self.node.malformed.values())}
         self.status_pub.put(json.dumps(status).encode())
 
 
