@@ -492,8 +492,127 @@ def test_a_run_recorded_per_copy_balances_as_the_columnar_one() -> None:
 def test_a_copy_recorded_per_copy_with_another_stamp_is_a_record_mismatch() -> None:
     """Only a run recorded per copy can say a copy's t_sent apart from its sent record's."""
     rec = RunRecords(n=3, agents=balanced().agents, world=legacy_world(), target=balanced().target)
-    next(r for r in rec.world if r.get("kind") == "msg" and (r["src"], r["dst"]) == (1, 3))["t_sent"] = 0.001
-    assert {k: len(v) for k, v in check(rec).unexplained.items()} == {"record_mismatch": 1}
+    copy_1_3 = next(r for r in rec.world if r.get("kind") == "msg" and (r["src"], r["dst"]) == (1, 3))
+    copy_1_3["t_sent"] = 0.001
+    report = check(rec)
+    assert {k: len(v) for k, v in report.unexplained.items()} == {"record_mismatch": 1}
+    (finding,) = report.unexplained["record_mismatch"]
+    assert finding.kind == "record_mismatch" and finding.record is copy_1_3
+    assert finding.text == "phi 1:0 -> 3: delivered copy says t_sent=0.001, sent record 0.000000"
+    assert f"    {finding.text}" in format_report(report).splitlines()
+
+
+def legacy_copy(world: list[Rec], src: int, dst: int, seq: int) -> Rec:
+    return next(r for r in world if r.get("kind") == "msg" and (r["src"], r["dst"], r["seq"]) == (src, dst, seq))
+
+
+def test_a_copy_recorded_per_copy_with_an_unknown_outcome_or_no_reason_is_a_bad_outcome() -> None:
+    """Only a run recorded per copy can say a copy's outcome as the world wrote it: one the format does not know
+    is reported by its outcome and reason, and stands for its copy (in range, neither delivered nor dropped);
+    a drop without a reason is reported too."""
+    world = legacy_world()
+    lost = legacy_copy(world, 1, 2, 0)
+    lost["outcome"] = "lost"  # keeps its reason, "loss"
+    again = {**lost, "seq": 1, "t_sent": 0.5}
+    again.pop("reason")
+    sent_1_1 = next(r for r in world if r.get("kind") == "sent" and (r["src"], r["seq"]) == (1, 1))
+    sent_1_1["range"] = [3]  # 1:1 now in range of agent 2, whose copy is "lost" too
+    world.insert(world.index(sent_1_1) + 1, again)
+    unnamed = legacy_copy(world, 3, 1, 1)
+    del unnamed["reason"]
+    rec = RunRecords(n=3, agents=balanced().agents, world=world, target=balanced().target)
+    report = check(rec)
+    assert {k: len(v) for k, v in report.unexplained.items()} == {"bad_outcome": 3}, format_report(report)
+    findings = report.unexplained["bad_outcome"]
+    assert [x.text for x in findings] == [
+        "outcome 'lost' reason 'loss'", "outcome 'lost' reason None", "outcome 'dropped' reason None"]
+    assert [x.record for x in findings] == [lost, again, unnamed] and {x.kind for x in findings} == {"bad_outcome"}
+    lines = format_report(report).splitlines()
+    assert "    outcome 'lost' reason 'loss'" in lines and "    outcome 'dropped' reason None" in lines
+    # both lost copies are in range, and count as neither delivered nor dropped on their link
+    link = report.links[(1, 2)]
+    assert (link.in_range, link.delivered, link.dropped, link.in_flight) == (2, 0, 0, 0)
+    assert "  1->2: 0/0 nan  nan/nan" in lines
+    assert report.counts.in_range == 6 and report.counts.delivered == 2
+
+
+def test_a_copy_recorded_per_copy_of_no_message_is_a_bad_outcome() -> None:
+    """A copy whose src, dst or seq is no number is of no message: reported once, with the fields it has."""
+    world = legacy_world()
+    garbled = {"kind": "msg", "type": "phi", "src": 1, "dst": "two", "seq": 0, "t_sent": 0.0, "outcome": "delivered",
+               "t_delivered": 0.01, "delay": D}
+    target_garbled = {"kind": "msg", "type": "target", "src": "target", "seq": 0, "t_sent": -0.2,
+                      "outcome": "dropped", "reason": "loss"}
+    world[4:4] = [garbled, target_garbled]
+    rec = RunRecords(n=3, agents=balanced().agents, world=world, target=balanced().target)
+    report = check(rec)
+    assert {k: len(v) for k, v in report.unexplained.items()} == {"bad_outcome": 2}, format_report(report)
+    findings = report.unexplained["bad_outcome"]
+    assert [x.text for x in findings] == ["outcome 'delivered' of no copy: src 1 dst 'two' seq 0",
+                                          "outcome 'dropped' of no copy: src 'target' dst None seq 0"]
+    assert [x.record for x in findings] == [garbled, target_garbled]
+    assert "    outcome 'delivered' of no copy: src 1 dst 'two' seq 0" in format_report(report).splitlines()
+    assert report.counts.delivered == 2 and report.counts.in_range == 5  # it is no copy: not counted
+
+
+def test_a_duplicated_copy_listed_in_flight_before_its_delivery_is_still_delivered() -> None:
+    """With duplication on, a log recorded per copy may list a copy's second copy in flight before the first's
+    delivery: the copy counts as delivered (and received), the other one as a duplicate."""
+    world = legacy_world()
+    world.insert(len(world) - 1, {"kind": "msg", "type": "phi", "src": 3, "dst": 2, "seq": 1, "t_sent": 0.502,
+                           "outcome": "delivered", "delay": D, "distance": R, "t_delivered": 0.513,
+                           "latency": 0.011, "overhead": 0.0})
+    agents = balanced().agents
+    agents[2][2]["rx"] = [[3, 1, 0.502, 0.513]]
+    report = check(RunRecords(n=3, duplicate=0.5, agents=agents, world=world, target=balanced().target))
+    assert report.ok, format_report(report)
+    assert [x.text for x in report.explained["duplicate"]] == ["phi 3:1 -> 2: copy 2"]
+    c = report.counts
+    assert (c.delivered, c.duplicates, c.in_flight, c.received) == (3, 0, 0, 3)
+    assert report.links[(3, 2)].delivered == 1 and report.links[(3, 2)].in_flight == 0
+
+
+def test_a_copy_recorded_per_copy_without_a_type_balances_as_a_copy_of_its_message() -> None:
+    """As a sent record without a type is phi, a copy without one balances against its message: it counts
+    on its link, and the receiver's rx entry is no phantom."""
+    world = legacy_world()
+    del legacy_copy(world, 1, 3, 0)["type"]
+    report = check(RunRecords(n=3, agents=balanced().agents, world=world, target=balanced().target))
+    assert report.ok, format_report(report)
+    assert (report.counts.delivered, report.counts.received, report.counts.in_range) == (2, 2, 5)
+    link = report.links[(1, 3)]
+    assert (link.in_range, link.delivered, link.rx_latency.n) == (1, 1, 1)
+
+
+def test_a_target_copy_with_an_unknown_outcome_stands_for_that_copy_only() -> None:
+    """The target state's copy to agent 1 has an outcome the format does not know: reported, and not
+    counted; the copies to agents 2 and 3 still count as delivered."""
+    world = legacy_world()
+    odd = next(r for r in world if r.get("type") == "target" and r["dst"] == 1)
+    odd["outcome"] = "lost"
+    report = check(RunRecords(n=3, agents=balanced().agents, world=world, target=balanced().target))
+    assert [(x.kind, x.text) for x in report.unexplained["bad_outcome"]] == [("bad_outcome", "outcome 'lost' reason None")]
+    assert report.n_unexplained() == 1
+    c = report.counts
+    assert (c.target_states, c.target_delivered, c.target_dropped, c.target_in_flight) == (1, 2, 0, 0)
+    assert "target states 1: delivered 2, dropped 0, in flight 0" in format_report(report).splitlines()
+
+
+def test_a_copy_recorded_per_copy_of_a_message_never_sent_is_an_outcome_without_sent() -> None:
+    """A columnar log has no such copy (its drops live in sent records); a run recorded per copy can."""
+    world = legacy_world()
+    stray = {"kind": "msg", "type": "phi", "src": 2, "dst": 3, "seq": 9, "t_sent": 0.3, "outcome": "dropped",
+             "reason": "loss", "distance": R}
+    world.insert(5, stray)
+    report = check(RunRecords(n=3, agents=balanced().agents, world=world, target=balanced().target))
+    assert {k: len(v) for k, v in report.unexplained.items()} == {"outcome_without_sent": 1}, format_report(report)
+    (finding,) = report.unexplained["outcome_without_sent"]
+    assert (finding.kind, finding.text) == ("outcome_without_sent", "phi 2:9 -> 3: dropped, but never logged as sent")
+    assert finding.record is stray
+    lines = format_report(report).splitlines()
+    assert f"unexplained outcome_without_sent: 1 ({UNEXPLAINED['outcome_without_sent']})" in lines
+    assert "    phi 2:9 -> 3: dropped, but never logged as sent" in lines
+    assert report.counts.dropped == {"burst": 1, "loss": 1}  # a copy of no message sent: not counted
 
 
 def test_every_kind_is_documented() -> None:

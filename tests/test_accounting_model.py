@@ -1360,6 +1360,8 @@ BOUNDARIES: dict[str, tuple[Callable[[], RunRecords], float, dict[str, int], dic
     # rules 3 and 4: a delivery never listed, against the receiver's last tick (2.0) less the slack
     "delivered at the receiver's last tick less the slack": (lambda: in_range(grid(), 1, 6, delivered_at(1.5)), 0.5,
                                                              {}, {"delivered_after_receiver_stop": 1}),
+    "delivered at the receiver's last tick less the slack and its skew": (lambda: skewed(in_range(
+        grid(), 1, 5, delivered_at(1.25)), 2, 0.25), 0.5, {}, {"delivered_after_receiver_stop": 1}),
     "delivered just before": (lambda: in_range(grid(), 1, 5, delivered_at(1.25)), 0.5,
                               {"delivery_not_received": 1}, {}),
     "delivered at the end of a gap": (lambda: in_range(grid(range(25), [*range(5), *range(12, 25)]), 1, 12,
@@ -1367,6 +1369,12 @@ BOUNDARIES: dict[str, tuple[Callable[[], RunRecords], float, dict[str, int], dic
     "delivered at the start of a gap less the slack": (lambda: in_range(grid(ks2=[*range(5), *range(12, 25)]), 1, 2,
                                                                         delivered_at(0.5)), 0.5, {},
                                                        {"delivered_while_receiver_down": 1}),
+    "delivered after the end of a gap, within the receiver's skew": (lambda: skewed(in_range(
+        grid(range(25), [*range(5), *range(12, 25)]), 1, 13, delivered_at(3.25)), 2, 0.25), 0.5, {},
+        {"delivered_while_receiver_down": 1}),
+    "delivered after the end of a gap, beyond it": (lambda: in_range(
+        grid(range(25), [*range(5), *range(12, 25)]), 1, 13, delivered_at(3.25)), 0.5,
+        {"delivery_not_received": 1}, {}),
     "delivered before the gap less the slack": (lambda: in_range(grid(ks2=[*range(5), *range(12, 25)]), 1, 1,
                                                                  delivered_at(0.25)), 0.5,
                                                 {"delivery_not_received": 1}, {}),
@@ -1467,6 +1475,8 @@ DEFAULTS: dict[str, tuple[Callable[[], RunRecords], dict[str, int], dict[str, in
         {"world_sent_unknown": 1, "early_delivery": 2, "acausal": 2, "delivery_not_received": 2}, {}),
     "a tick record without an rx list received nothing": (lambda: replace(grid(), agents={
         1: [{k: v for k, v in r.items() if k != "rx"} for r in grid().agents[1]], 2: grid().agents[2]}), {}, {}),
+    "a drain record without an rx list received nothing": (lambda: replace(grid(), agents={
+        1: [*grid().agents[1], {"kind": "drain", "t": 2.1}], 2: grid().agents[2]}), {}, {}),
     "a phantom of a message never sent": (lambda: receive(grid(), 2, 1, [1, 99, 0.0, 0.25]), {"phantom_rx": 1}, {}),
     "a delivery to an agent that logged nothing": (lambda: in_range(grid(ks2=[]), 1, 0, delivered_at(0.0)),
                                                    {"delivery_not_received": 1}, {}),
@@ -1480,6 +1490,66 @@ DEFAULTS: dict[str, tuple[Callable[[], RunRecords], dict[str, int], dict[str, in
 def test_fields_the_processes_always_write_have_documented_defaults(case: str) -> None:
     build, unexplained, explained = DEFAULTS[case]
     assert kinds(check(build())) == (unexplained, explained)
+
+
+def test_a_copy_drained_after_the_last_tick_is_received_as_the_message_it_names() -> None:
+    """A drain entry is (src, seq, t_sent, t_recv), as a tick's: 1:8 (sent at t=2.0) taken in after agent 2's
+    last tick balances, and counts as received, with its receiver-side latency."""
+    rec = in_range(grid(), 1, 8, delivered_at(2.125))
+    rec.agents[2].append({"kind": "drain", "t": 2.25, "rx": [[1, 8, 2.0, 2.25]]})
+    report = check(rec)
+    assert report.ok, format_report(report)
+    assert report.counts.received == 1 and report.rx_latency.n == 1 and report.rx_latency.max == 0.25
+    assert report.links[(1, 2)].rx_latency.n == 1
+    assert kinds(check(in_range(grid(), 1, 8, delivered_at(2.125)))) == ({}, {"delivered_after_receiver_stop": 1})
+
+
+def test_a_delivery_the_receiver_missed_is_explained_by_when_it_was_silent() -> None:
+    """The classified examples name the copy, when it was delivered and the receiver's silence."""
+    ks2 = [*range(5), *range(12, 25)]  # agent 2 silent from t=1.0 to t=3.0, last tick at t=6.0
+    rec = in_range(in_range(grid(range(25), ks2), 1, 8, delivered_at(2.0)), 1, 23, delivered_at(5.75))
+    report = check(rec, slack=0.5)
+    assert kinds(report) == ({}, {"delivered_while_receiver_down": 1, "delivered_after_receiver_stop": 1})
+    (down,) = report.explained["delivered_while_receiver_down"]
+    (after,) = report.explained["delivered_after_receiver_stop"]
+    assert down.text == "phi 1:8 -> 2 delivered at 2.000, receiver silent 1.000-3.000"
+    assert after.text == "phi 1:23 -> 2 delivered at 5.750, receiver's last tick 6.000"
+    assert (down.record["seq"], down.record["outcome"], after.record["seq"]) == (8, "delivered", 23)
+    lines = format_report(report).splitlines()
+    assert "    phi 1:8 -> 2 delivered at 2.000, receiver silent 1.000-3.000" in lines
+    assert "    phi 1:23 -> 2 delivered at 5.750, receiver's last tick 6.000" in lines
+
+
+def test_a_copy_delivered_before_its_sender_stamped_it_is_acausal_by_how_much() -> None:
+    """The world heard 1:4 (stamped t=1.0) at t=0.75 and delivered it then; agent 2 lists it so: the delivery
+    and the receipt are each acausal, and the report says by how many ms."""
+    rec = grid()
+    sent_of(rec, 1, 4)["t_recv"] = 0.75
+    receive(in_range(rec, 1, 4, delivered_at(0.75)), 2, 4, [1, 4, 1.0, 0.75])
+    report = check(rec)
+    assert kinds(report) == ({"acausal": 2}, {})
+    delivery, receipt = report.unexplained["acausal"]
+    assert delivery.text == "phi 1:4 -> 2: delivered 250.00 ms before it was sent"
+    assert (delivery.record["outcome"], delivery.record["src"], delivery.record["dst"]) == ("delivered", 1, 2)
+    assert receipt.text == "agent 2 got 1:4 250.00 ms before it was sent"
+    assert receipt.record is rec.agents[2][4]
+    lines = format_report(report).splitlines()
+    assert "    phi 1:4 -> 2: delivered 250.00 ms before it was sent" in lines
+
+
+def test_a_missing_log_is_reported_with_its_name_as_the_record(tmp_path: Path) -> None:
+    rec, _ = simulate(plan_for("world_early", world_lag=0.03))
+    path = write_run(rec, tmp_path / "run")
+    (path / "logs" / "agent-1.jsonl").unlink()
+    (path / "logs" / "world.jsonl").unlink()
+    report = check_run(load_run(path))
+    findings = report.unexplained["missing_log"]
+    assert [(x.kind, x.text, x.record) for x in findings] == [
+        ("missing_log", "logs/world.jsonl is missing", {"log": "logs/world.jsonl"}),
+        ("missing_log", "logs/agent-1.jsonl is missing", {"log": "logs/agent-1.jsonl"})]
+    lines = format_report(report).splitlines()
+    assert f"unexplained missing_log: 2 ({UNEXPLAINED['missing_log']})" in lines
+    assert "    logs/agent-1.jsonl is missing" in lines
 
 
 def test_missing_tick_indices_are_counted_from_the_first_logged() -> None:
