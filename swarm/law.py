@@ -508,14 +508,7 @@ def control_one(
 ) -> LawOutput:
     """:func:`agent_law` as a :class:`LawOutput` (n = 1): bit for bit the output of
     ``control_batch(p[None], target_p, target_v, neighbour_phi[None], ones((1, m), bool), params)``."""
-    if type(params.barrier) is LogBarrier:
-        v = _one_inputs(p, target_p, target_v, neighbour_phi)
-        if v is not None:
-            try:
-                return _agent_law(*v, params).output()
-            except ZeroDivisionError:
-                pass
-    return _one_batch(p, target_p, target_v, neighbour_phi, params)[0]
+    return agent_law(p, target_p, target_v, neighbour_phi, params).output()
 
 
 def _one_batch(p: Any, target_p: Any, target_v: Any, neighbour_phi: Any, params: LawParams) -> tuple[LawOutput, int]:
