@@ -171,25 +171,6 @@ class Node:
             return None
         return msg
 
-    def subscribe_batches(
-        self, key: str, kind: str | tuple[str, ...], handler: Callable[[list[Any], str], None]
-    ) -> None:
-        """Subscribe to batches on ``key`` (see :func:`swarm.messages.decode_batch`):
-        ``handler(msgs, key)`` gets, once per batch, its valid messages of ``kind`` (or kinds),
-        in order; each bad message of a batch is refused alone, as by :meth:`subscribe`."""
-        kinds = (kind,) if isinstance(kind, str) else kind
-
-        def on_payload(key_str: str, payload: bytes) -> None:
-            good = self.accept_batch(key_str, payload, kinds)
-            if not good:
-                return
-            try:
-                handler(good, key_str)
-            except Exception:  # as in subscribe: a handler bug must not kill Zenoh's callback thread silently
-                log.exception("%s: handling a batch on %s failed", self.name, key_str)
-
-        self.subscribe_raw(key, on_payload)
-
     def subscribe_polled(self, key: str) -> zenoh.Subscriber:
         """Subscribe to ``key`` without a callback: samples wait in Zenoh's own FIFO until the
         process takes them (:meth:`take_batches`), so no thread wakes per message. A full FIFO
