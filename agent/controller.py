@@ -142,6 +142,11 @@ class AgentCore:
         :func:`swarm.law.control_batch`, on Python floats where numpy's
         small-array overhead would dominate (tests/test_agent_fast_path.py).
         """
+        self.move(now)
+        return self.decide(now, k, late)
+
+    def move(self, now: float) -> None:
+        """Advance the body to ``now`` with the input held since the last tick (zero-order hold)."""
         t_last = self.t_last
         if t_last is not None and now > t_last:
             # p + (u_held + u_d) dt, element by element (the same floats as the numpy expression)
@@ -151,16 +156,36 @@ class AgentCore:
             d0, d1, d2 = self._disturbance(t_last).tolist()
             self.p = np.array([p0 + (u0 + d0) * dt, p1 + (u1 + d1) * dt, p2 + (u2 + d2) * dt])
         self.t_last = now
-        received, self.received = self.received, []
+
+    def _target_at(self, now: float) -> tuple[list[float], tuple[float, float, float], float] | None:
+        """The target extrapolated to now, p_t + v_t (now - t_msg), its velocity and the age, or None."""
         target = self.target
         if target is None:
+            return None
+        age = now - target.t
+        (x, y, z), tv = target.p, target.v  # (TargetMsg holds Python floats)
+        return [x + tv[0] * age, y + tv[1] * age, z + tv[2] * age], tv, age
+
+    def own_phi(self, now: float) -> np.ndarray | None:
+        """This agent's phi^alpha at ``now`` (after :meth:`move`), or None before any target state:
+        what a virtual-time tick publishes before its law runs. It depends on the body and the
+        target alone, so it is the phi :meth:`decide` computes at the same ``now``."""
+        known = self._target_at(now)
+        if known is None:
+            return None
+        return L.agent_law(self.p, known[0], known[1], [], self.params).phi_array
+
+    def decide(self, now: float, k: int, late: float = 0.0) -> tuple[dict, np.ndarray | None]:
+        """Run the law at ``now`` on what was heard (the body already moved there): the tick's
+        record and phi^alpha, as :meth:`tick` returns them."""
+        received, self.received = self.received, []
+        known = self._target_at(now)
+        if known is None:
             self.u_held = (0.0, 0.0, 0.0)
             return {"kind": "wait", "t": now, "k": k, "p": self.p.tolist(), "rx": received, "late": late}, None
-
-        # The target extrapolated to now, p_t + v_t (now - t_msg) (TargetMsg holds Python floats).
-        age = now - target.t
-        (x, y, z), tv = target.p, target.v
-        tp = [x + tv[0] * age, y + tv[1] * age, z + tv[2] * age]
+        tp, tv, age = known
+        target = self.target
+        assert target is not None
         ids = self.neighbours(now)
         heard = self.heard
         law = L.agent_law(self.p, tp, tv, [heard[j].phi for j in ids], self.params)
@@ -168,6 +193,7 @@ class AgentCore:
         record = agent_tick_record(now, k, self.p, law, ids, disturbance=self._disturbance(now), target_p=tp, late=late)
         record["rx"] = received
         record["target_age"] = age
+        record["target_seq"] = target.seq  # which state it was (its p, v are in the target's log): for swarm replay
         return record, law.phi_array
 
 

@@ -25,6 +25,7 @@ import zenoh
 from agent.controller import AgentCore
 from swarm import faults as F
 from swarm import messages as M
+from swarm.clock import VirtualClock
 from swarm.expr import VectorExpression
 from swarm.logfile import iter_jsonl
 from swarm.node import Node, node_parser
@@ -69,14 +70,18 @@ class AgentProcess:
         # ("fault", request, reply callback) or ("end", None, None).
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.world_gone = False  # its liveliness token went: no more input will come
+        self.k: int | None = None  # virtual time: the index of the tick being run
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
-        self.target_sub = node.subscribe_polled(node.keys.target_in(i))
+        if node.virtual:  # one ordered stream: copies of both kinds, then the grant to act on them
+            node.subscribe_raw(node.keys.phi_in(i), lambda key, payload: self.inbox.put(("input", payload, key)))
+        else:
+            self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
+            self.target_sub = node.subscribe_polled(node.keys.target_in(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault)
@@ -159,6 +164,8 @@ class AgentProcess:
         self.node.clock.offset = offset
 
     def _loop(self) -> None:
+        if self.node.virtual:
+            return self._virtual_loop()
         sc = self.node.scenario
         # The first command is computed 50 ms (wall) before the epoch: see Node.run_periodic.
         ahead = 0.05 * float(sc.raw["time"]["scale"])
@@ -185,6 +192,83 @@ class AgentProcess:
         received, self.core.received = self.core.received, []
         if received:
             self.node.write({"kind": "drain", "t": self.node.now(), "rx": received})
+
+    # -- virtual time (swarm.virtual) ------------------------------------------
+    def _virtual_loop(self) -> None:
+        """Act on the world's grants, in the order of the input stream: every copy before a grant is
+        taken in at the grant's time; ``publish`` moves the body and sends pose and phi^alpha,
+        ``compute`` runs the law on what was heard. Faults apply between grants, at the current time.
+        The world's ``stop``, behind its last copy, ends the run."""
+        node = self.node
+        pending: list[Any] = []
+        while not node.stopping.is_set():
+            try:
+                kind, msg, extra = self.inbox.get(timeout=POLL * 10)
+            except queue.Empty:
+                continue
+            if kind == "end":  # the world is gone: no grant will come
+                node.stop("the world is gone")
+            elif kind != "input":
+                self._take(kind, msg, extra, node.now())
+            else:
+                for m in node.accept_batch(extra, msg, ("phi", "target", "grant", "stop")):
+                    if m.kind == "grant":
+                        self._on_grant(m, pending, extra)
+                        pending = []
+                    elif m.kind == "stop":
+                        self._take_pending(pending, extra)
+                        pending = []
+                        node.stop("duration reached")
+                    else:
+                        pending.append(m)
+        received, self.core.received = self.core.received, []
+        if received:
+            node.write({"kind": "drain", "t": node.now(), "rx": received})
+
+    def _take_pending(self, pending: list[Any], key: str) -> None:
+        """Take in the copies that came before a grant (or the end), at the current time."""
+        core, node = self.core, self.node
+        now = node.now()
+        for m in pending:
+            problem = core.check_phi(m, now) if m.kind == "phi" else core.check_target(m, now)
+            if problem is not None:
+                node.refuse(key, problem)
+            elif m.kind == "phi":
+                core.on_phi(m, now)
+            else:
+                core.on_target(m, now)
+
+    def _on_grant(self, grant: M.GrantMsg, pending: list[Any], key: str) -> None:
+        clock = self.node.clock
+        assert isinstance(clock, VirtualClock)
+        sc, i = self.node.scenario, cast(int, self.node.ident)
+        clock.t = grant.t
+        self._take_pending(pending, key)
+        now = clock.now()
+        if grant.step == "compute":
+            if self.k is not None:
+                record, _ = self.core.decide(now, self.k)
+                self.node.write(record)
+            return
+        if grant.step != "publish":
+            return
+        for ident, (fault, applied) in list(self.faults.items()):
+            if fault.duration is not None and grant.t >= applied + fault.duration:
+                self._clear(ident, now, "duration over")
+        dt = sc.control_dt
+        phase = float(sc.phase_offsets[i - 1])
+        self.k = round((grant.t - phase) / dt) if self.k is None else self.k + 1
+        self.core.move(now)
+        phi = self.core.own_phi(now)
+        p = self.core.p.tolist()
+        # The next tick on the time grid (k dt + phase, as the sampled simulation has it), or one
+        # period of a slow-down fault's rate from now.
+        nominal = self.rate == float(sc.raw["time"]["control_rate"])
+        t_next = (self.k + 1) * dt + phase if nominal else grant.t + 1.0 / self.rate
+        tick: M.Message = (M.PoseMsg(src=i, seq=self.k, t=now, p=p) if phi is None  # type: ignore[arg-type]
+                           else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist()))  # type: ignore[arg-type]
+        ready = M.ReadyMsg(src=i, seq=self.k, t=now, next=t_next)
+        self.tick_pub.put(M.encode_batch([M.encode(tick), M.encode(ready)]))
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
         """One item of the inbox: a fault request (refused once the run is over), or the world's

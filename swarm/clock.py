@@ -13,6 +13,7 @@ core with a thin real-time driver).
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -43,6 +44,24 @@ class SimClock:
         if remaining > 0:
             self.sleep(remaining)
         return max(0.0, self.now() - t)
+
+
+@dataclass
+class VirtualClock:
+    """Simulated time that moves only when the process is granted a step (``time.clock = "virtual"``).
+
+    ``t`` is the run's time, set by the process on each grant of the world
+    (:mod:`swarm.virtual`); ``now`` adds a skew fault's ``offset``, as
+    :class:`SimClock` does. Nothing here reads the wall clock.
+    """
+
+    t: float = 0.0
+    offset: float = 0.0
+    scale: float = math.inf  # no fixed ratio to the wall clock
+    epoch: float | None = None  # the start message's, kept for the logs only
+
+    def now(self) -> float:
+        return self.t + self.offset
 
 
 class FakeWall:

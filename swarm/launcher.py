@@ -241,12 +241,14 @@ class Launcher:
         self._cpu_at_start = (_busy_cpu(), self._own_cpu())  # the machine's and this run's, from here on
         self.run_dir.update(epoch=epoch, scale=scale)
         self.clock = (epoch, scale)
-        end_wall = epoch + (self.sc.duration + 1.0) / scale  # the world lingers 0.5 s for in-flight copies
+        virtual = self.sc.raw["time"]["clock"] == "virtual"
+        # The world lingers 0.5 s for in-flight copies; in virtual time the processes end the run themselves.
+        end_wall = math.inf if virtual else epoch + (self.sc.duration + 1.0) / scale
         last_print = last_cpu = 0.0
         status = "finished"
         while True:
             now = time.time()
-            sim_now = (now - epoch) * scale
+            sim_now = self.sim_now()
             for c in self.children:
                 code = c.poll()
                 # Exiting 0 once the duration is over is the normal end; anything else is a death.
@@ -273,11 +275,11 @@ class Launcher:
                     c.sample_cpu()
                 last_cpu = now
             if self.show_status and now - last_print >= (0.25 if sys.stderr.isatty() else 2.0):
-                self._print_status((now - epoch) * scale)
+                self._print_status(self.sim_now())
                 last_print = now
             time.sleep(0.05)
         if self.show_status:
-            self._print_status(min(self.sc.duration, (time.time() - epoch) * scale), final=True)
+            self._print_status(min(self.sc.duration, self.sim_now()), final=True)
         return status
 
     def _serve_faults(self) -> None:
@@ -298,8 +300,12 @@ class Launcher:
         self.fault_control.tick()
 
     def sim_now(self) -> float:
+        """The run's simulated time: from the wall clock, or in virtual time the world's last word."""
         if self.clock is None:
             return -1.0
+        if self.sc.raw["time"]["clock"] == "virtual":
+            t = self.live.world.get("t")
+            return float(t) if _is_number(t) else 0.0
         epoch, scale = self.clock
         return (time.time() - epoch) * scale
 
@@ -372,6 +378,10 @@ class Launcher:
             return
         epoch, scale = self.clock
         wall = max(1e-9, time.time() - epoch)
+        if self.sc.raw["time"]["clock"] == "virtual":  # no real time to keep: how fast it went instead
+            sim_seconds = min(self.sc.duration, max(0.0, self.sim_now()))
+            self.run_dir.update(speed={"sim_seconds": sim_seconds, "wall_seconds": wall, "speed_up": sim_seconds / wall})
+            return
         sim_seconds = min(self.sc.duration, max(0.0, wall * scale))
         busy0, own0 = self._cpu_at_start
         cpu = self._own_cpu() - own0
@@ -425,6 +435,9 @@ class Launcher:
         with self._lock:
             agents_alive = sum(1 for k in self.alive if "/alive/agent/" in k)
         line = f"t={max(t, 0.0):6.2f}/{self.sc.duration:g}s  agents {agents_alive}/{self.sc.n}  {self.live.summary()}"
+        speed = self.live.world.get("speed")
+        if _is_number(speed):  # virtual time
+            line += f"  {speed:.3g}x real time"
         if sys.stderr.isatty():
             print(f"\r{line}", end="\n" if final else "", file=sys.stderr, flush=True)
         else:

@@ -232,6 +232,15 @@ class LawOutput:
     limited: NDArray[np.bool_]
 
 
+def in_range(a: Sequence[float], b: Sequence[float], d: float) -> bool:
+    """a_ij = 1 of eq. 20, ||p_i - p_j|| <= d: the squared distance, summed x, y, z in that order,
+    against d^2. The one definition the world's relay and the simulator's :func:`swarm.sim.adjacency`
+    (the same floating-point operations, vectorised) share, so that they decide a pair at the
+    boundary alike."""
+    dx, dy, dz = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return dx * dx + dy * dy + dz * dz <= d * d
+
+
 def bearing(p: ArrayLike, target_p: ArrayLike, params: LawParams) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
     """phi^alpha of eq. (24) for positions ``p`` (n, 3).
 

@@ -6,7 +6,8 @@ Every message is one msgpack map. The header, common to all kinds, is
 key       value
 ========  =====================================================================
 ``v``     schema version, ``int``, currently :data:`VERSION` (1)
-``kind``  ``"tick"``, ``"phi"``, ``"pose"``, ``"target"``, ``"start"`` or ``"stop"``
+``kind``  ``"tick"``, ``"phi"``, ``"pose"``, ``"target"``, ``"start"``, ``"stop"``,
+          ``"grant"`` or ``"ready"``
 ``src``   sender: an agent id (``int >= 1``) or one of :data:`NAMED_SENDERS`
 ``seq``   ``int >= 0``, counted per sender and kind
 ``t``     simulated send time in seconds, finite ``float``
@@ -28,7 +29,17 @@ kind        extra keys              meaning
 ``start``   ``epoch``, ``scale``    launcher -> all: unix wall time of sim
                                     t = 0, sim seconds per wall second (> 0)
 ``stop``    (none)                  launcher -> all
+``grant``   ``step``: str           world -> agent (in its delivery stream)
+                                    or target, virtual time only: act at
+                                    ``t`` (``step`` below)
+``ready``   ``next``: float         agent -> world with its tick, virtual
+                                    time only: when it ticks next
 ==========  ======================  =========================================
+
+A ``grant``'s ``step`` is ``"publish"`` (tick at ``t``: move, send pose and
+phi^alpha), ``"compute"`` (run the law at ``t`` on every copy before the
+grant) or ``"until"`` (the target: publish every state up to ``t``); see
+:mod:`swarm.virtual`.
 
 The target's velocity travels under the key ``"vel"``, not ``"v"``, because
 ``"v"`` is the schema version of every message; in Python it is
@@ -76,6 +87,8 @@ __all__ = [
     "PoseMsg",
     "Sender",
     "StartMsg",
+    "GrantMsg",
+    "ReadyMsg",
     "StopMsg",
     "TargetMsg",
     "TickMsg",
@@ -416,7 +429,61 @@ class StopMsg:
         _set(self, "t", _real("t", self.t))
 
 
-Message: TypeAlias = TickMsg | PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg
+GRANT_STEPS: Final = ("publish", "compute", "until")
+
+
+@dataclass(frozen=True, slots=True)
+class GrantMsg:
+    """The world's leave, in virtual time, to act at simulated time ``t`` (:mod:`swarm.virtual`).
+
+    Attributes
+    ----------
+    src, seq, t
+        As in :class:`StartMsg` (``src`` normally ``"world"``).
+    step : str
+        One of :data:`GRANT_STEPS`.
+    """
+
+    kind: ClassVar[Literal["grant"]] = "grant"
+    src: str
+    seq: int
+    t: float
+    step: str
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _named_src("grant", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        if self.step not in GRANT_STEPS:
+            raise MalformedMessage(f"field 'step': expected one of {list(GRANT_STEPS)}, got {_show(self.step)}")
+
+
+@dataclass(frozen=True, slots=True)
+class ReadyMsg:
+    """An agent's word, in virtual time, that its tick ``seq`` at ``t`` is out and when it ticks next.
+
+    Attributes
+    ----------
+    src, seq, t
+        As in :class:`PhiMsg`.
+    next : float
+        Simulated time of its next tick (its rate can change: a slow fault).
+    """
+
+    kind: ClassVar[Literal["ready"]] = "ready"
+    src: int
+    seq: int
+    t: float
+    next: float
+
+    def __post_init__(self) -> None:
+        _set(self, "src", _agent_src("ready", self.src))
+        _set(self, "seq", _seq(self.seq))
+        _set(self, "t", _real("t", self.t))
+        _set(self, "next", _real("next", self.next))
+
+
+Message: TypeAlias = TickMsg | PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg | GrantMsg | ReadyMsg
 
 # Wire keys of each kind, header included: decode() compares the map's key
 # set against these in one operation.
@@ -428,6 +495,8 @@ _KEYS: Final[dict[str, frozenset[str]]] = {
     "target": frozenset(_HEADER + ("p", "vel")),
     "start": frozenset(_HEADER + ("epoch", "scale")),
     "stop": frozenset(_HEADER),
+    "grant": frozenset(_HEADER + ("step",)),
+    "ready": frozenset(_HEADER + ("next",)),
 }
 
 
@@ -470,6 +539,12 @@ def encode(msg: Message) -> bytes:
              "epoch": msg.epoch, "scale": msg.scale}  # type: ignore[union-attr]
     elif tm is StopMsg:
         d = {"v": VERSION, "kind": "stop", "src": msg.src, "seq": msg.seq, "t": msg.t}
+    elif tm is GrantMsg:
+        d = {"v": VERSION, "kind": "grant", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "step": msg.step}  # type: ignore[union-attr]
+    elif tm is ReadyMsg:
+        d = {"v": VERSION, "kind": "ready", "src": msg.src, "seq": msg.seq, "t": msg.t,
+             "next": msg.next}  # type: ignore[union-attr]
     else:
         raise TypeError(f"not a message: {_show(msg)}")
     return msgpack.packb(d, use_bin_type=True)
@@ -640,6 +715,10 @@ def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> M
         msg = TargetMsg(obj["src"], obj["seq"], obj["t"], obj["p"], obj["vel"])
     elif kind == "start":
         msg = StartMsg(obj["src"], obj["seq"], obj["t"], obj["epoch"], obj["scale"])
+    elif kind == "grant":
+        msg = GrantMsg(obj["src"], obj["seq"], obj["t"], obj["step"])
+    elif kind == "ready":
+        msg = ReadyMsg(obj["src"], obj["seq"], obj["t"], obj["next"])
     else:
         msg = StopMsg(obj["src"], obj["seq"], obj["t"])
 

@@ -36,7 +36,7 @@ from typing import Any
 import zenoh
 
 from swarm import messages as M
-from swarm.clock import SimClock
+from swarm.clock import SimClock, VirtualClock
 from swarm.faults import FaultError
 from swarm.logfile import JsonlWriter
 from swarm.rundir import RunDir, open_existing
@@ -83,7 +83,9 @@ class Node:
         self.closing = threading.Event()  # its session is being closed: inputs are dropped
         self.told_to_stop = threading.Event()  # the launcher said stop, or is gone, or a signal came
         self.stop_reason = ""
-        self.clock: SimClock | None = None
+        self.clock: SimClock | VirtualClock | None = None
+        # time.clock = "virtual": the clock moves only on the world's grants (swarm.virtual)
+        self.virtual = self.scenario.raw["time"]["clock"] == "virtual"
         self.malformed: Counter[str] = Counter()
         self.session: zenoh.Session | None = None
         self._undeclare: list[Any] = []
@@ -92,7 +94,7 @@ class Node:
             epoch, scale = self.run.manifest.get("epoch"), self.run.manifest.get("scale")
             if not isinstance(epoch, (int, float)) or not isinstance(scale, (int, float)):
                 raise SystemExit(f"{self.name}: --resume needs a running swarm (no epoch in {run_dir}/manifest.json)")
-            self.clock = SimClock(float(epoch), float(scale), sleep=self.stopping.wait)  # type: ignore[arg-type]
+            self.clock = self._new_clock(float(epoch), float(scale))
             self.started.set()
 
     # -- logging -----------------------------------------------------------
@@ -322,8 +324,19 @@ class Node:
             self.told_to_stop.set()
             self.stop("launcher said stop")
         elif not self.started.is_set():
-            self.clock = SimClock(msg.epoch, msg.scale, sleep=self.stopping.wait)  # type: ignore[arg-type]
+            self.clock = self._new_clock(msg.epoch, msg.scale)
             self.started.set()
+
+    def _new_clock(self, epoch: float, scale: float) -> SimClock | VirtualClock:
+        if self.virtual:
+            return VirtualClock(epoch=epoch)  # its time comes with the first grant
+        return SimClock(epoch, scale, sleep=self.stopping.wait)  # type: ignore[arg-type]
+
+    @property
+    def wall_clock(self) -> SimClock:
+        """The clock of a wall-clock run (the real-time drivers' loops)."""
+        assert isinstance(self.clock, SimClock), "a wall-clock loop in a virtual-time run"
+        return self.clock
 
     def _on_launcher(self, sample: zenoh.Sample) -> None:
         if sample.kind == zenoh.SampleKind.DELETE:
@@ -358,8 +371,7 @@ class Node:
         (the initial state, the target's t = 0 state) are known in advance, so
         no process starts late because all of them woke at once on few cores.
         """
-        assert self.clock is not None
-        clock = self.clock
+        clock = self.wall_clock
         dt = 1.0 / rate()
         k = max(0, math.ceil((clock.now() - phase) / dt - 1e-9))
         t_next = k * dt + phase

@@ -45,6 +45,11 @@ SCHEMA: dict[str, dict[str, tuple[Any, str, str]]] = {
             "agents' tick phases: aligned (all at k/f), spread (agent i at k/f + (i-1)/(n f)), random (seeded)",
         ),
         "phase_seed": (0, "int", "seed of the random tick phases (time.phase = random)"),
+        "clock": (
+            "wall", "choice:wall|virtual",
+            "emulator only: wall (real time, time.scale) or virtual (advanced by the world's grants: "
+            "deterministic, as fast as the machine allows)",
+        ),
     },
     "law": {
         "alpha": ([1.0, 0.0, 0.0], "vec3", "normal of the target plane (normalised)"),

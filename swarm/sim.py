@@ -53,11 +53,17 @@ class SimResult:
 
 
 def adjacency(p: np.ndarray, d: float) -> np.ndarray:
-    """a_ij = 1 iff ||p_i - p_j|| <= d, i != j (eq. 20)."""
-    diff = p[:, None, :] - p[None, :, :]
-    adj = np.einsum("ijk,ijk->ij", diff, diff) <= d * d
+    """a_ij = 1 iff ||p_i - p_j|| <= d, i != j (eq. 20), as :func:`swarm.law.in_range` decides it."""
+    adj = within(p, p, d)
     np.fill_diagonal(adj, False)
     return adj
+
+
+def within(a: np.ndarray, b: np.ndarray, d: float) -> np.ndarray:
+    """(len(a), len(b)): whether a_i and b_j are within d, by the operations of :func:`swarm.law.in_range`."""
+    diff = a[:, None, :] - b[None, :, :]
+    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
+    return x * x + y * y + z * z <= d * d
 
 
 def simulate(
@@ -133,19 +139,24 @@ def simulate(
     k = 0
     while True:
         t = k * dt
+        law = None
         if k % record_every == 0:
             tp, tv, ud = known(t)
             ts.append(t)
             ps.append(p.copy())
             tps.append(tp.copy())
             if sinks is not None:
-                _record(sinks, target_sink, t, k, p, tp, tv, d, params, ud)
+                law = _record(sinks, target_sink, t, k, p, tp, tv, d, params, ud)
         if k == steps:
             break
         if mode == "sampled":
             tp, tv, ud = known(t)
-            u = L.control_all(p, tp, tv, adjacency(p, d), params)
-            p = p + (u + ud) * dt
+            # The u the record shows, which an emulated agent holds: the law on each agent's
+            # neighbours packed in id order (control_all sums over the whole adjacency row, which
+            # can differ in the last bit once neighbours repel).
+            u = (law if law is not None else _packed_law(p, tp, tv, d, params))[0].u
+            # For the time that passed between the tick times (what an emulated agent's body does).
+            p = p + (u + ud) * ((k + 1) * dt - t)
             if not np.all(np.isfinite(p)):
                 raise SimulationError(f"non-finite agent position at t = {t + dt:.4f} s ({mode} mode, step {dt})")
             k_next = k + 1
@@ -211,8 +222,7 @@ def _simulate_phased(
             p = at(s)
             tp, tv, ud = known(s)
             last_phi[group] = L.bearing(p[group], tp, params)[0]
-            diff = p[group][:, None, :] - p[None, :, :]
-            reached[group] = np.einsum("gjk,gjk->gj", diff, diff) <= d * d
+            reached[group] = within(p[group], p, d)
             reached[group, group] = False
             hears = reached[:, group].T  # (g, n): whose latest message reached each of the group
             nbr = np.argsort(~hears, axis=1, kind="stable")  # neighbours first, in id order
@@ -301,20 +311,28 @@ def _record(
     d: float,
     params: L.LawParams,
     disturbance: np.ndarray,
-) -> None:
-    """Write one sample: each agent's tick record with its true-range neighbours packed first."""
-    adj = adjacency(p, d)
-    n = len(p)
-    phi = L.bearing(p, tp, params)[0]
-    order = np.argsort(~adj, axis=1, kind="stable")  # neighbours first, in id order
-    nb_phi = phi[order]
-    mask = np.take_along_axis(adj, order, axis=1)
-    out = L.control_batch(p, tp, tv, nb_phi, mask, params, validate=False)
-    for i in range(n):
+) -> tuple[L.LawOutput, np.ndarray, np.ndarray]:
+    """Write one sample: each agent's tick record with its true-range neighbours packed first.
+    Returns the law's evaluation (:func:`_packed_law`)."""
+    law = out, order, mask = _packed_law(p, tp, tv, d, params)
+    for i in range(len(p)):
         ids = [int(j) + 1 for j in order[i][: int(mask[i].sum())]]
         sinks[i](tick_record(t, k, p[i], out, i, ids, disturbance=disturbance, target_p=tp))
     if target_sink is not None:
         target_sink(target_record(t, tp, tv, k))
+    return law
+
+
+def _packed_law(
+    p: np.ndarray, tp: np.ndarray, tv: np.ndarray, d: float, params: L.LawParams
+) -> tuple[L.LawOutput, np.ndarray, np.ndarray]:
+    """The law for every agent on its true-range neighbours packed first, in id order (as an
+    emulated agent lists them): (output, slot order, slot mask)."""
+    adj = adjacency(p, d)
+    phi = L.bearing(p, tp, params)[0]
+    order = np.argsort(~adj, axis=1, kind="stable")  # neighbours first, in id order
+    mask = np.take_along_axis(adj, order, axis=1)
+    return L.control_batch(p, tp, tv, phi[order], mask, params, validate=False), order, mask
 
 
 def simulate_to_dir(

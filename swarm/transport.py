@@ -153,6 +153,11 @@ class Keys:
         """Where the world delivers the target state to agent ``j``."""
         return f"{self.prefix}/deliver/{_check_index('agent id', j)}/target"
 
+    @property
+    def grant_target(self) -> str:
+        """Virtual time: where the world grants the target how far it may publish."""
+        return f"{self.prefix}/grant/target"
+
     # run management
     @property
     def control(self) -> str:

@@ -9,9 +9,12 @@ the epoch), so agents know the target before their first tick; then at
 from __future__ import annotations
 
 import logging
+import queue
 import sys
 
 from swarm import messages as M
+from swarm import virtual as V
+from swarm.clock import VirtualClock
 from swarm.motion import TargetMotion
 from swarm.node import Node, node_parser
 from swarm.records import target_record
@@ -25,8 +28,12 @@ def main(argv: list[str] | None = None) -> int:
     motion = TargetMotion(node.scenario.target_position0, node.scenario.target_velocity)
     state = {}
 
+    grants: queue.SimpleQueue[bytes] = queue.SimpleQueue()
+
     def setup() -> None:
         state["pub"] = node.publisher(node.keys.target_out)
+        if node.virtual:
+            node.subscribe_raw(node.keys.grant_target, lambda key, payload: grants.put(payload))
 
     def publish(t: float, seq: int) -> None:
         t = max(t, 0.0)
@@ -34,7 +41,25 @@ def main(argv: list[str] | None = None) -> int:
         state["pub"].put(M.encode(M.TargetMsg(src="target", seq=seq, t=t, p=tuple(p), v=tuple(v))))
         node.write(target_record(t, p, v, seq))
 
+    def virtual_body() -> None:
+        """Virtual time: state k at k / rate, every one up to the horizon the world grants."""
+        clock, last, k = node.clock, V.last_target_seq(node.scenario), 0
+        assert isinstance(clock, VirtualClock)
+        while k <= last and not node.stopping.is_set():
+            try:
+                payload = grants.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            for grant in node.accept_batch(node.keys.grant_target, payload, ("grant",)):
+                while k <= last and V.target_state_time(node.scenario, k) <= grant.t:
+                    clock.t = V.target_state_time(node.scenario, k)
+                    publish(clock.t, k)
+                    k += 1
+        node.stop("duration reached")
+
     def body() -> None:
+        if node.virtual:
+            return virtual_body()
         publish(0.0, 0)
         rate = float(node.scenario.raw["target"]["rate"])
         node.run_periodic(lambda: rate, lambda now, k, late: publish(now, k + 1), until=node.scenario.duration)

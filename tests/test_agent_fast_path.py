@@ -381,6 +381,7 @@ class OldCore(AgentCore):
         record = old_tick_record(now, k, self.p, out, 0, ids, disturbance=self.disturbance(now), target_p=tp, late=late)
         record["rx"] = received
         record["target_age"] = now - self.target.t
+        record["target_seq"] = self.target.seq
         return record, out.phi[0]
 
 

@@ -43,6 +43,7 @@ from swarm.transport import options_from_args
 from world.faults import NetworkFaults
 from world.link import LinkModel, LinkParams
 from world.relay import Delivery, Record, Relay
+from world.virtual import VirtualDriver, token_item
 
 log = logging.getLogger("world")
 STATUS_PERIOD = 0.5  # wall seconds between status messages for the launcher
@@ -96,6 +97,7 @@ class World:
         self.target_p: tuple[float, float, float] | None = None
         self.until = sc.duration + GRACE
         self.n_agents = sc.n
+        self._virtual: VirtualDriver | None = None
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -103,7 +105,12 @@ class World:
     def _setup(self) -> None:
         node, keys, n = self.node, self.node.keys, self.node.scenario.n
         self.out = {("phi", j): node.publisher(keys.phi_in(j)) for j in range(1, n + 1)}
-        self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
+        if node.virtual:  # virtual time: one ordered stream per agent, and the target's horizon
+            self.grant_target = node.publisher(keys.grant_target)
+            for key in (f"{keys.prefix}/alive/agent/*", keys.alive("target", "target")):
+                node.watch_liveliness(key, lambda sample: self.inbox.put(token_item(sample)))
+        else:
+            self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
         self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
         node.subscribe_raw(keys.tick_out_all, lambda key, payload: self.inbox.put((key, payload)))
         node.subscribe_raw(keys.target_out, lambda key, payload: self.inbox.put((key, payload)))
@@ -243,8 +250,28 @@ class World:
             pass
 
     def _loop(self) -> None:
-        assert self.node.clock is not None
-        clock, until = self.node.clock, self.until
+        if self.node.virtual:
+            self.virtual.run()
+        else:
+            self._real_time_loop()
+        with self.lock:
+            now = self.node.now()
+            self._log_in_flight(now)
+            self._publish_status(now)
+            # Behind every agent's last copy on its key (one link, in order): the end of its input.
+            end = M.encode(M.StopMsg(src="world", seq=0, t=now))
+            for j in range(1, self.node.scenario.n + 1):
+                self.out[("phi", j)].put(end)
+
+    @property
+    def virtual(self) -> VirtualDriver:
+        """The virtual-time driver (made on first use: it needs the started clock)."""
+        if self._virtual is None:
+            self._virtual = VirtualDriver(self)
+        return self._virtual
+
+    def _real_time_loop(self) -> None:
+        clock, until = self.node.wall_clock, self.until
         next_status = 0.0
         while not self.node.stopping.is_set():
             now = self.step()
@@ -261,15 +288,8 @@ class World:
             times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
             wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
             self._wait(min(max(wait, 0.0), STATUS_PERIOD))
-        with self.lock:
-            self._log_in_flight(clock.now())
-            self._publish_status(clock.now())
-            # Behind every agent's last copy on its key (one link, in order): the end of its input.
-            end = M.encode(M.StopMsg(src="world", seq=0, t=clock.now()))
-            for j in range(1, self.node.scenario.n + 1):
-                self.out[("phi", j)].put(end)
 
-    def _publish_status(self, now: float) -> None:
+    def _publish_status(self, now: float, speed: float | None = None) -> None:
         """The counters, how far behind the world is, the agents' ticks (the last WINDOW seconds and the
         whole run: ticks, late, skipped) and the latest poses, for the launcher's status line and manifest."""
         recent = self.ticks.recent()
@@ -278,6 +298,8 @@ class World:
                   "ticks": {"recent": [recent.ticks, recent.late, recent.skipped], "run": list(self.ticks.totals)},
                   "poses": {str(i): self.relay.pose(i) for i in self.relay.agents}, "target": self.target_p,
                   "refused": sum(self.node.malformed.values())}
+        if speed is not None:  # virtual time: simulated seconds per wall second so far
+            status["speed"] = speed
         self.status_pub.put(json.dumps(status).encode())
 
 

@@ -19,6 +19,7 @@ import math
 from collections.abc import Callable, Sequence
 from typing import Literal, NamedTuple, TypeAlias
 
+from swarm.law import in_range
 from swarm.messages import decode
 from world.link import LinkModel, Node
 
@@ -215,8 +216,9 @@ class Relay:
             return records
         p_src, poses, comm_range = held[0], self._poses, self.comm_range
         for j in peers:
-            distance = math.dist(p_src, poses[j][0])
-            if distance <= comm_range:
+            p_dst = poses[j][0]
+            distance = math.dist(p_src, p_dst)
+            if in_range(p_src, p_dst, comm_range):  # (eq. 20 exactly as the simulator decides it)
                 self._schedule("phi", src, j, seq, send_time, distance, payload, records)
             elif out_of_range is not None:
                 out_of_range.append(j)
