@@ -34,6 +34,7 @@ from swarm.transport import options_from_args
 log = logging.getLogger("agent")
 DRAIN = 25.0  # wall s at most after the last tick (a world behind drains for up to 20 s)
 POLL = 0.01  # wall s between looks at the input while draining
+WORLD_GONE_GRACE = 1.0  # virtual time: wall s to wait for the world's stop once its token went
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,9 +45,11 @@ def main(argv: list[str] | None = None) -> int:
         log.error("--id %d: the scenario has agents 1..%d", args.id, node.scenario.n)
         return 2
     position = last_position(node.run.agent_log(args.id)) if args.resume else None
+    agent = AgentProcess(node, position)
     if args.resume:
-        node.event("resume", p=None if position is None else position.tolist())
-    return AgentProcess(node, position).serve()
+        # (in virtual time the clock is set by the first grant: the event waits for it)
+        agent.resumed = {"p": None if position is None else position.tolist()}
+    return agent.serve()
 
 
 def last_position(log_path: Path) -> np.ndarray | None:
@@ -71,9 +74,16 @@ class AgentProcess:
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.world_gone = False  # its liveliness token went: no more input will come
         self.k: int | None = None  # virtual time: the index of the tick being run
+        self._slow: tuple[float, float, int] | None = None  # virtual time, a slow fault: (rate, t0, ticks)
+        self.resumed: dict[str, Any] | None = None  # a restart's resume event, to log once its clock runs
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
+
+    def _log_resume(self) -> None:
+        if self.resumed is not None:
+            self.node.event("resume", **self.resumed)
+            self.resumed = None
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
@@ -166,6 +176,7 @@ class AgentProcess:
     def _loop(self) -> None:
         if self.node.virtual:
             return self._virtual_loop()
+        self._log_resume()
         sc = self.node.scenario
         # The first command is computed 50 ms (wall) before the epoch: see Node.run_periodic.
         ahead = 0.05 * float(sc.raw["time"]["scale"])
@@ -201,20 +212,24 @@ class AgentProcess:
         The world's ``stop``, behind its last copy, ends the run."""
         node = self.node
         pending: list[Any] = []
+        gone_at: float | None = None  # (wall, monotonic) when the world's token went
         while not node.stopping.is_set():
+            if gone_at is not None and time.monotonic() - gone_at > WORLD_GONE_GRACE:
+                node.stop("the world is gone")  # and its stop never came: it died
+                break
             try:
                 kind, msg, extra = self.inbox.get(timeout=POLL * 10)
             except queue.Empty:
                 continue
-            if kind == "end":  # the world is gone: no grant will come
-                node.stop("the world is gone")
+            if kind == "end":  # the token can overtake the world's last copies and its stop: wait for them
+                gone_at = time.monotonic()
             elif kind != "input":
                 self._take(kind, msg, extra, node.now())
             else:
                 for m in node.accept_batch(extra, msg, ("phi", "target", "grant", "stop")):
                     if m.kind == "grant":
-                        self._on_grant(m, pending, extra)
-                        pending = []
+                        if self._on_grant(m, pending, extra):
+                            pending = []
                     elif m.kind == "stop":
                         self._take_pending(pending, extra)
                         pending = []
@@ -238,37 +253,52 @@ class AgentProcess:
             else:
                 core.on_target(m, now)
 
-    def _on_grant(self, grant: M.GrantMsg, pending: list[Any], key: str) -> None:
+    def _on_grant(self, grant: M.GrantMsg, pending: list[Any], key: str) -> bool:
+        """Act on a grant; True if the copies before it were taken in."""
         clock = self.node.clock
         assert isinstance(clock, VirtualClock)
         sc, i = self.node.scenario, cast(int, self.node.ident)
         clock.t = grant.t
+        self._log_resume()
+        if grant.step == "sync":  # the run holds at t (scripted faults): say this agent is idle
+            self.node.flush()  # (a kill now loses nothing it did)
+            self.tick_pub.put(M.encode(M.ReadyMsg(src=i, seq=self.k or 0, t=clock.now(), next=grant.t)))
+            return False
         self._take_pending(pending, key)
         now = clock.now()
         if grant.step == "compute":
             if self.k is not None:
                 record, _ = self.core.decide(now, self.k)
                 self.node.write(record)
-            return
+            return True
         if grant.step != "publish":
-            return
+            return True
         for ident, (fault, applied) in list(self.faults.items()):
             if fault.duration is not None and grant.t >= applied + fault.duration:
                 self._clear(ident, now, "duration over")
         dt = sc.control_dt
         phase = float(sc.phase_offsets[i - 1])
-        self.k = round((grant.t - phase) / dt) if self.k is None else self.k + 1
+        nominal = self.rate == float(sc.raw["time"]["control_rate"])
+        # Its index on the time grid (a pause skips some), or one more under a slow-down fault.
+        self.k = round((grant.t - phase) / dt) if nominal or self.k is None else self.k + 1
         self.core.move(now)
         phi = self.core.own_phi(now)
         p = self.core.p.tolist()
         # The next tick on the time grid (k dt + phase, as the sampled simulation has it), or one
         # period of a slow-down fault's rate from now.
-        nominal = self.rate == float(sc.raw["time"]["control_rate"])
-        t_next = (self.k + 1) * dt + phase if nominal else grant.t + 1.0 / self.rate
-        tick: M.Message = (M.PoseMsg(src=i, seq=self.k, t=now, p=p) if phi is None  # type: ignore[arg-type]
-                           else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist()))  # type: ignore[arg-type]
+        if nominal:
+            t_next, self._slow = (self.k + 1) * dt + phase, None
+        else:  # on a grid of its own from the first slow tick (no sum of periods to drift)
+            if self._slow is None or self._slow[0] != self.rate:
+                self._slow = (self.rate, grant.t, 0)
+            rate, t0, j = self._slow
+            self._slow = (rate, t0, j + 1)
+            t_next = t0 + (j + 1) / rate
+        tick: M.Message = (M.PoseMsg(src=i, seq=self.k, t=now, p=p) if phi is None
+                           else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist()))
         ready = M.ReadyMsg(src=i, seq=self.k, t=now, next=t_next)
         self.tick_pub.put(M.encode_batch([M.encode(tick), M.encode(ready)]))
+        return True
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
         """One item of the inbox: a fault request (refused once the run is over), or the world's

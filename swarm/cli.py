@@ -6,6 +6,7 @@
     swarm fault RUN KIND ...             inject a fault into a running swarm
     swarm export RUN_DIR --csv OUT_DIR   trajectories.csv (+ messages.csv, events.csv)
     swarm check RUN_DIR                  the message accounting of an emulated run
+    swarm replay RUN_DIR                 re-run every agent's ticks through the law, confirm the records
     swarm analyze / compare / sweep      metrics, figures, reports (swarm.analysis.cli)
 
 Each subcommand has its own ``--help``.  Errors are one line naming the
@@ -89,6 +90,26 @@ def build_parser() -> argparse.ArgumentParser:
         "run or by a fault are classified, the rest are unexplained. Exit status 1 if anything is unexplained.",
     )
     p.add_argument("run_dir", type=Path, help="an emulated run directory (printed by 'swarm run')")
+    p = sub.add_parser(
+        "replay",
+        help="re-execute every agent's recorded ticks through the law and confirm its records",
+        description="Replay a recorded run: for every agent, from where it started (or restarted), move its body "
+        "with the input it held, rebuild what it had heard at each tick from its rx lists (each copy's phi^alpha from "
+        "the sender's own tick record), take the target state it used from the target's log, run the law on the "
+        "replayed position, and compare p, the neighbour set and u with the record (absolute, per component). "
+        "Agents are replayed independently (they depend on each other only through recorded phi); the first "
+        "divergence printed is the earliest by the agent's own clock. An ideal 'swarm sim --mode sampled' run "
+        "replays with its recorded neighbours and the scenario's target. A tick that used a copy whose tick record "
+        "its sender's log never got (a killed process loses up to 0.1 s of records) cannot be checked: it is "
+        "counted as not verifiable and the replay goes on with its recorded u. Exit status 0: every other tick "
+        "reproduced; 1: a divergence; 2: bad input (a missing log, record or field, named with its file and line).",
+        epilog="Example: swarm run quick --out runs/q && swarm replay runs/q prints "
+        "'reproduced: 3 agents, 603 ticks, max |du| = 0, max |dp| = 0'.",
+    )
+    p.add_argument("run_dir", type=Path, help="a run directory of 'swarm run' (or of 'swarm sim --mode sampled')")
+    p.add_argument("--tol", type=float, default=1e-9, metavar="X",
+                   help="largest difference accepted in any component of p or u (default 1e-9)")
+    p.add_argument("--quiet", action="store_true", help="no progress output")
 
     from swarm import faults
 
@@ -258,6 +279,35 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if report.ok else 1
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from swarm.replay import replay_run
+
+    show = not args.quiet and sys.stderr.isatty()
+
+    def progress(done: int, total: int) -> None:
+        if show:
+            print(f"\rreplaying: {done}/{total} agents", end="" if done < total else "\n", file=sys.stderr, flush=True)
+
+    if not args.tol >= 0:
+        raise CliError(f"--tol: expected a number >= 0, got {args.tol:g}")
+    result = replay_run(args.run_dir, tol=args.tol, progress=progress)
+    if result.unverified:
+        u = result.unverified[0]
+        print(f"not verifiable: {len(result.unverified)} tick(s), replayed with their recorded u; first: agent {u.agent}"
+              f" tick k={u.k} (t={u.t:.6f} s, {u.where}): {u.reason}")
+    if result.ok:
+        print(f"reproduced: {result.agents} agents, {result.ticks} ticks, max |du| = {result.max_du:.3g}, "
+              f"max |dp| = {result.max_dp:.3g}")
+        return 0
+    d = result.divergences[0]
+    print(f"diverged: agent {d.agent}, tick k={d.k}, t={d.t!r} s, field {d.field!r}: recorded {d.recorded!r}, "
+          f"replayed {d.replayed!r} ({d.where})")
+    if len(result.divergences) > 1:
+        others = ", ".join(f"agent {e.agent} from k={e.k}" for e in result.divergences[1:])
+        print(f"also diverged: {others}")
+    return 1
+
+
 def cmd_export(args: argparse.Namespace) -> int:
     from swarm.data import export_csv, load_run
 
@@ -272,4 +322,5 @@ def cmd_run(args: argparse.Namespace) -> int:
     return launcher.cmd_run(args)
 
 
-COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault, "check": cmd_check}
+COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault, "check": cmd_check,
+            "replay": cmd_replay}

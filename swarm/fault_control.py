@@ -55,6 +55,7 @@ class FaultControl:
     now: Callable[[], float]  # simulated time
     event: Callable[..., None]  # the launcher's event log
     timeline: list[F.Fault] = field(default_factory=list)
+    virtual: bool = False  # time.clock = "virtual": a pause is the world's (no grants), not SIGSTOP
     counter: int = 0
     active: dict[str, tuple[F.Fault, float, list[str]]] = field(default_factory=dict)  # id -> (fault, t, owners)
 
@@ -78,7 +79,7 @@ class FaultControl:
         fault = fault.with_id(f"f{self.counter}")
         owners = self._owners(fault)
         now = self.now()
-        if fault.owner == "launcher":
+        if fault.owner == "launcher" and owners == ["launcher"]:
             self._process_fault(fault)
             self.event("fault_applied", t=now, id=fault.id, fault=fault.to_dict())
         else:
@@ -101,7 +102,7 @@ class FaultControl:
         return {"ok": True, "id": fault.id, "t": now, "applied": fault.describe(), "by": owners}
 
     def _owners(self, fault: F.Fault) -> list[str]:
-        if fault.owner == "world":
+        if fault.owner == "world" or (fault.kind == "pause" and self.virtual):
             return ["world"]
         if fault.owner == "launcher":
             return ["launcher"]
@@ -142,6 +143,9 @@ class FaultControl:
 
     def _clear(self, ident: str, why: str) -> bool:
         fault, _, owners = self.active.pop(ident)
+        if fault.kind == "pause" and self.virtual:  # the world ends it on its own, at its virtual time
+            self.event("fault_cleared", t=self.now(), id=ident, fault=fault.to_dict(), why=why)
+            return True
         if fault.owner == "launcher":  # only pause lasts: kill and restart are never active
             self.processes.resume(fault.agent)  # type: ignore[arg-type]
             self.event("fault_cleared", t=self.now(), id=ident, fault=fault.to_dict(), why=why)
@@ -173,6 +177,10 @@ class FaultControl:
                     self._clear(ident, "duration over")
                 else:
                     del self.active[ident]
+
+    def release_hold(self, t: float) -> None:
+        """Virtual time: the faults scripted at ``t`` are applied; the world may go on."""
+        self._ask("world", {"op": "release", "t": t})
 
     def release(self) -> None:
         """At the end of a run: resume paused agents so they can stop cleanly."""

@@ -145,6 +145,7 @@ class Launcher:
         self.fault_control: FaultControl | None = None
         self.clock: tuple[float, float] | None = None  # (epoch, scale) once started
         self._cpu_at_start = (0.0, 0.0)  # (machine busy, this run's) CPU seconds at the start
+        self._released = -math.inf  # virtual time: the latest hold of the world released
 
     # -- the whole run -------------------------------------------------------
     def run(self) -> int:
@@ -190,6 +191,7 @@ class Launcher:
         self.fault_control = FaultControl(
             session, self.keys, self.sc.n, self, now=self.sim_now, event=self._event,
             timeline=F.timeline(self.sc.raw.get("faults"), self.sc.n),
+            virtual=self.sc.raw["time"]["clock"] == "virtual",
         )
 
     def _spawn(self, endpoint: str) -> None:
@@ -251,10 +253,11 @@ class Launcher:
             sim_now = self.sim_now()
             for c in self.children:
                 code = c.poll()
-                # Exiting 0 once the duration is over is the normal end; anything else is a death.
+                # Exiting 0 once the duration is over is the normal end; anything else is a death. (In
+                # virtual time the target runs ahead, and the processes end the run themselves.)
                 if (
                     code is not None and not c.died_early and not c.killed_by
-                    and (code != 0 or sim_now < self.sc.duration - 0.1)
+                    and (code != 0 or (sim_now < self.sc.duration - 0.1 and not virtual))
                 ):
                     c.died_early = True
                     self._event("died", name=c.name, status=c.describe())
@@ -298,14 +301,33 @@ class Launcher:
                 reply = {"ok": False, "error": f"unreadable fault request: {exc}"}
             query.reply(self.keys.fault, json.dumps(reply).encode())
         self.fault_control.tick()
+        held = _number(self.live.world.get("held"))
+        if self.fault_control.virtual and held is not None and held > self._released:
+            # The world holds the run at a scripted fault's time: tick() has applied what was due.
+            self._wait_for_restarts()
+            try:
+                self.fault_control.release_hold(held)
+                self._released = held
+            except F.FaultError as exc:
+                log.error("releasing the hold at t=%g: %s", held, exc)
+
+    def _wait_for_restarts(self) -> None:
+        """Until every running agent has its liveliness token (a restart rejoins at a set time)."""
+        deadline = time.monotonic() + self.ready_timeout
+        while time.monotonic() < deadline and not self.stop_requested:
+            running = {self.keys.alive("agent", c.ident) for c in self.children if c.role == "agent" and c.poll() is None}
+            with self._lock:
+                if running <= self.alive:
+                    return
+            time.sleep(0.01)
 
     def sim_now(self) -> float:
         """The run's simulated time: from the wall clock, or in virtual time the world's last word."""
         if self.clock is None:
             return -1.0
         if self.sc.raw["time"]["clock"] == "virtual":
-            t = self.live.world.get("t")
-            return float(t) if _is_number(t) else 0.0
+            t = _number(self.live.world.get("t"))
+            return 0.0 if t is None else t
         epoch, scale = self.clock
         return (time.time() - epoch) * scale
 
@@ -519,6 +541,11 @@ class LiveStatus:
 
 def _is_number(x: Any) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _number(x: Any) -> float | None:
+    """``x`` as a float if it is a number (not a bool) in a status from the network, else None."""
+    return float(x) if _is_number(x) else None
 
 
 def _is_vector(x: Any) -> bool:

@@ -98,6 +98,12 @@ def _drop_torn_tail(path: Path) -> None:
 def iter_jsonl(path: Path) -> Iterator[dict[str, Any]]:
     """Records of a JSON Lines log.  A torn final line is skipped with a warning;
     a bad line elsewhere raises :class:`LogFormatError` naming file and line."""
+    for _, record in iter_jsonl_lines(path):
+        yield record
+
+
+def iter_jsonl_lines(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
+    """:func:`iter_jsonl` with each record's line number (from 1), for messages that name it."""
     with path.open("r", encoding="utf-8", errors="replace") as f:
         lines = f.readlines()
     for number, line in enumerate(lines, 1):
@@ -112,7 +118,7 @@ def iter_jsonl(path: Path) -> Iterator[dict[str, Any]]:
             raise LogFormatError(f"{path}:{number}: not a JSON record ({exc.msg})") from None
         if not isinstance(record, dict):
             raise LogFormatError(f"{path}:{number}: expected a JSON object, got {type(record).__name__}")
-        yield record
+        yield number, record
 
 
 def finite(values: Any) -> list[float]:

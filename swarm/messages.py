@@ -38,7 +38,8 @@ kind        extra keys              meaning
 
 A ``grant``'s ``step`` is ``"publish"`` (tick at ``t``: move, send pose and
 phi^alpha), ``"compute"`` (run the law at ``t`` on every copy before the
-grant) or ``"until"`` (the target: publish every state up to ``t``); see
+grant), ``"until"`` (the target: publish every state up to ``t``) or
+``"sync"`` (answer ``ready`` once idle: the run holds at ``t``); see
 :mod:`swarm.virtual`.
 
 The target's velocity travels under the key ``"vel"``, not ``"v"``, because
@@ -429,7 +430,7 @@ class StopMsg:
         _set(self, "t", _real("t", self.t))
 
 
-GRANT_STEPS: Final = ("publish", "compute", "until")
+GRANT_STEPS: Final = ("publish", "compute", "until", "sync")
 
 
 @dataclass(frozen=True, slots=True)

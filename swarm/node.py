@@ -103,6 +103,12 @@ class Node:
             if not self._writer.closed:  # a late Zenoh callback after the log was closed
                 self._writer.write(record)
 
+    def flush(self) -> None:
+        """Write out what the log holds (before a point where the process may be killed)."""
+        with self._write_lock:
+            if not self._writer.closed:
+                self._writer.flush()
+
     def event(self, name: str, **fields: Any) -> None:
         # Events are on the run's clock, so that every process's events sort together: a
         # skew fault shifts this process's stamps (``now``), not the time of its events.

@@ -121,12 +121,20 @@ class World:
         """Apply or clear a network fault; the reply is the launcher's acknowledgement."""
         with self.lock:
             now = self.node.now()
+            if request.get("op") == "release" and self.node.virtual:  # the launcher is done with a hold
+                self.virtual.release(float(request.get("t", -math.inf)))
+                return {"ok": True, "t": now}
             if request.get("op") == "clear":
                 fault = self.faults.clear(str(request.get("id")))
                 self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="requested")
             else:
                 fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
-                self.faults.apply(fault, now)
+                if fault.kind == "pause" and self.node.virtual and fault.agent is not None:
+                    # In virtual time a pause is the world's: no grants for its length (a stopped
+                    # process would stop the clock, not the agent).
+                    self.virtual.pause(fault.agent, now + (fault.duration or 0.0))
+                else:
+                    self.faults.apply(fault, now)
                 self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
             self.inbox.put(("", b""))  # wake the loop: a fault with a duration has a time to be cleared
             return {"ok": True, "t": now, "applied": fault.describe()}
@@ -289,7 +297,7 @@ class World:
             wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
             self._wait(min(max(wait, 0.0), STATUS_PERIOD))
 
-    def _publish_status(self, now: float, speed: float | None = None) -> None:
+    def _publish_status(self, now: float, held: float | None = None) -> None:
         """The counters, how far behind the world is, the agents' ticks (the last WINDOW seconds and the
         whole run: ticks, late, skipped) and the latest poses, for the launcher's status line and manifest."""
         recent = self.ticks.recent()
@@ -298,8 +306,9 @@ class World:
                   "ticks": {"recent": [recent.ticks, recent.late, recent.skipped], "run": list(self.ticks.totals)},
                   "poses": {str(i): self.relay.pose(i) for i in self.relay.agents}, "target": self.target_p,
                   "refused": sum(self.node.malformed.values())}
-        if speed is not None:  # virtual time: simulated seconds per wall second so far
-            status["speed"] = speed
+        if self.node.virtual:  # simulated seconds per wall second so far (informs; decides nothing)
+            status["speed"] = now / max(1e-9, time.monotonic() - self.virtual.started_wall)
+            status["held"] = held  # the time of scripted faults the launcher has yet to apply
         self.status_pub.put(json.dumps(status).encode())
 
 

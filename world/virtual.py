@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 import zenoh
 
+from swarm import faults as F
 from swarm import messages as M
 from swarm import virtual as V
 from swarm.clock import VirtualClock
@@ -26,6 +27,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("world")
 STATUS_PERIOD = 0.5  # wall seconds between status messages (what the launcher shows; decides nothing)
+TARGET_GONE_GRACE = 1.0  # wall seconds to wait for a target's last states once its token went
 STALL_WARNING = 10.0  # wall seconds waiting on one step before saying who is holding the run up
 
 
@@ -48,7 +50,7 @@ class VirtualDriver:
         self.phases = {i + 1: float(o) for i, o in enumerate(sc.phase_offsets)}
         self.next_tick: dict[int, float] = dict(self.phases)  # live agents' next tick time
         self.alive: set[int] = set(self.next_tick)
-        self.target_alive = True
+        self.target_gone_at: float | None = None  # (monotonic) when the target's token went
         self.target_states: list[M.TargetMsg] = []  # received, not yet relayed (in seq order)
         self.target_seen = -1  # the highest target seq received
         self.target_last = V.last_target_seq(sc)
@@ -56,6 +58,11 @@ class VirtualDriver:
         self.answers: dict[int, tuple[M.TickMsg | M.PoseMsg, M.ReadyMsg]] = {}
         self.granted: set[int] = set()  # agents granted the publish step of the current instant
         self._pending_tick: dict[int, M.TickMsg | M.PoseMsg] = {}  # each answer's first half
+        # Scripted faults: the run holds at each of their times until the launcher has applied them.
+        self.holds = sorted({f.at or 0.0 for f in F.timeline(sc.raw.get("faults"), sc.n)})
+        self.held: float | None = None
+        self.released = -math.inf  # the latest hold the launcher released (a fault request, op "release")
+        self.syncing: set[int] = set()  # agents yet to confirm they are idle before a hold
         self.seq = 0
         self.started_wall = time.monotonic()
         self._last_status = -math.inf
@@ -82,6 +89,8 @@ class VirtualDriver:
                 src = keys.agent_of(key)
                 if msg.src != src:
                     node.refuse(key, f"field 'src': expected {src!r} (from the key expression), got {msg.src!r}")
+                elif msg.kind == "ready" and msg.src in self.syncing:
+                    self.syncing.discard(msg.src)
                 elif msg.src not in self.granted:
                     node.refuse(key, f"field 'src': agent {msg.src} was not granted a tick")
                 elif msg.kind == "ready":
@@ -95,9 +104,40 @@ class VirtualDriver:
                 else:
                     self._pending_tick[msg.src] = msg
 
+    def pause(self, agent: int, until: float) -> None:
+        """A pause fault in virtual time: the agent is granted no tick before ``until`` (its body
+        drifts on with the input it holds, as a paused robot's would). Called under the world's lock."""
+        if agent in self.next_tick:
+            k = math.ceil((until - self.phases[agent]) / self.period - 1e-9)
+            self.next_tick[agent] = max(self.next_tick[agent], k * self.period + self.phases[agent])
+
+    def release(self, t: float) -> None:
+        """The launcher has applied the scripted faults of the hold at ``t``. Called under the lock."""
+        self.released = max(self.released, t)
+        self.world.inbox.put(("", b""))
+
+    def _hold(self, h: float) -> None:
+        """Hold the run at ``h`` until the launcher has applied the faults scripted then: first
+        every agent confirms it is idle (so a kill finds each at the same point in every run),
+        then the world waits for the release (status ``held``)."""
+        w, clock = self.world, self.clock
+        with w.lock:
+            clock.t = max(clock.t, h)
+            sync = self._grant(clock.t, "sync")
+            self.syncing = set(self.alive)
+            for i in sorted(self.syncing):
+                w.out[("phi", i)].put(sync)
+        self._wait_for(lambda: not (self.syncing & self.alive),
+                       lambda: "agents " + ", ".join(map(str, sorted(self.syncing & self.alive))) + " to be idle")
+        self.held = h
+        self._last_status = -math.inf
+        self._wait_for(lambda: self.released >= h, lambda: f"the launcher to apply the faults scripted at {h:g} s")
+        self.held = None
+
     def _on_token(self, role: str, ident: str, present: bool) -> None:
         if role == "target":
-            self.target_alive = present or self.target_seen >= self.target_last
+            # Its token can overtake its last states: a target gone before them is waited for a while.
+            self.target_gone_at = None if present else time.monotonic()
         elif role == "agent" and ident.isdigit() and 1 <= int(ident) <= self.sc.n:
             i = int(ident)
             if not present:
@@ -106,6 +146,10 @@ class VirtualDriver:
             elif i not in self.alive:  # a restart: it rejoins at its next tick on the grid
                 self.alive.add(i)
                 self.next_tick[i] = V.next_grid_tick(self.clock.t, self.period, self.phases[i])
+
+    def _target_dead(self) -> bool:
+        """The target's token went, and what it sent before has had time to arrive: it died."""
+        return self.target_gone_at is not None and time.monotonic() - self.target_gone_at > TARGET_GONE_GRACE
 
     def _wait_for(self, done: Any, what: Any) -> None:
         """Take inputs until ``done()``; say who holds the run up after STALL_WARNING wall seconds."""
@@ -144,13 +188,16 @@ class VirtualDriver:
             for kind in ("target", "phi"):
                 part = [d for d in copies if d.kind == kind]
                 if part:
-                    w.node.write({"kind": "out", "type": kind, "dst": dst, "t": t, "src": [d.src for d in part],
-                                  "seq": [d.seq for d in part], "due": [d.time for d in part]})
+                    # Published, in virtual time, when the last of them came due: nothing could tell
+                    # a later put from that one, as the agent takes them in at its next grant anyway.
+                    w.node.write({"kind": "out", "type": kind, "dst": dst, "t": max(d.time for d in part),
+                                  "src": [d.src for d in part], "seq": [d.seq for d in part],
+                                  "due": [d.time for d in part]})
 
     def _status(self) -> None:
         now = time.monotonic()
         if now - self._last_status >= STATUS_PERIOD:
-            self.world._publish_status(self.clock.t, speed=self.clock.t / max(1e-9, now - self.started_wall))
+            self.world._publish_status(self.clock.t, held=self.held)
             self._last_status = now
 
     # -- the loop ---------------------------------------------------------------
@@ -159,15 +206,18 @@ class VirtualDriver:
         self._wait_for(lambda: True, lambda: "")
         while not node.stopping.is_set():
             T = min(self.next_tick.values(), default=math.inf)
+            if self.holds and self.holds[0] <= min(T, self.sc.duration):
+                self._hold(self.holds.pop(0))
+                continue  # (a fault may have changed who ticks when)
             if T > self.sc.duration + 1e-9:
                 break
             # The target's states up to T (it runs ahead within its horizon).
-            if self.target_until < T and self.target_alive:
+            if self.target_until < T and self.target_gone_at is None:
                 self.target_until = T + V.TARGET_LOOKAHEAD
                 w.grant_target.put(self._grant(self.target_until, "until"))
-            self._wait_for(lambda: not self.target_alive or self.target_seen >= min(
-                self.target_last, math.floor(T / V.target_period(self.sc) + 1e-9)),
-                lambda: "the target's state")
+            needed = min(self.target_last, math.floor(T / V.target_period(self.sc) + 1e-9))
+            self._wait_for(lambda: self.target_seen >= needed or self._target_dead(),  # noqa: B023 (called here)
+                           lambda: "the target's state")
             with w.lock:
                 clock.t = T
                 while self.target_states and self.target_states[0].t <= T:
