@@ -276,6 +276,7 @@ class AgentProcess:
         for ident, (fault, applied) in list(self.faults.items()):
             if fault.duration is not None and grant.t >= applied + fault.duration:
                 self._clear(ident, now, "duration over")
+        now = clock.now()  # (a skew may have ended: the tick's publish and compute share one time)
         dt = sc.control_dt
         phase = float(sc.phase_offsets[i - 1])
         nominal = self.rate == float(sc.raw["time"]["control_rate"])

@@ -30,8 +30,9 @@ class CliError(Exception):
     """Bad input from the user: printed as one line, exit status 2."""
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", help="a built-in scenario name (see 'swarm scenarios') or a path to a .toml file")
+def _scenario_args(p: argparse.ArgumentParser, *, required: bool = True) -> None:
+    p.add_argument("scenario", nargs=None if required else "?",
+                   help="a built-in scenario name (see 'swarm scenarios') or a path to a .toml file")
     p.add_argument(
         "--set",
         dest="overrides",

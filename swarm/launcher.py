@@ -63,7 +63,7 @@ WORLD_DRAIN_WAIT = 22.0  # wall s past the end for a world still draining (world
 READY_TIMEOUT = 60.0
 
 
-def add_parser(sub: Any, scenario_args: Callable[[argparse.ArgumentParser], None]) -> None:
+def add_parser(sub: Any, scenario_args: Callable[..., None]) -> None:
     p = sub.add_parser(
         "run",
         help="emulate the swarm: one OS process per agent over Zenoh",
@@ -71,9 +71,17 @@ def add_parser(sub: Any, scenario_args: Callable[[argparse.ArgumentParser], None
         "process per agent, over Zenoh on loopback; run for time.duration simulated seconds "
         "(time.scale: simulated seconds per wall second), stop everything and print the run directory.",
         epilog="Examples: swarm run paper-case1;  swarm run quick --set network.loss=0.3 --set network.delay=0.05;  "
-        "swarm run paper-case2 --set time.scale=0.5",
+        "swarm run paper-case2 --set time.scale=0.5;  swarm run paper-case1 --set time.clock=virtual "
+        "(deterministic, as fast as the machine allows);  swarm run --replay runs/X (rerun a virtual run and "
+        "confirm identical logs)",
     )
-    scenario_args(p)
+    scenario_args(p, required=False)
+    p.add_argument(
+        "--replay", type=Path, metavar="RUN",
+        help="rerun the virtual-time run RUN from its own scenario and seed (no SCENARIO or --set) into a new "
+        "run directory, and confirm that every log is the same apart from wall-clock fields: exit 0 and "
+        "'identical logs', or exit 1 with the first differences",
+    )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument(
         "--twin", action="store_true",
@@ -94,7 +102,7 @@ def add_parser(sub: Any, scenario_args: Callable[[argparse.ArgumentParser], None
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    sc = load(args.scenario, args.overrides)
+    sc = _replayed(args) if args.replay else load(_required(args.scenario), args.overrides)
     opts = options_from_args(args)
     run = rundir.create(sc, kind="emulation", mode="emulated", out=args.out)
     if args.external:
@@ -110,7 +118,42 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"next: swarm analyze {run.path}  (metrics, figures, report.html)", file=sys.stderr)
     if args.twin and code == 0:
         twin_and_compare(sc, run.path)
+    if args.replay and code == 0:
+        return _confirm_replay(args.replay, run.path)
     return code
+
+
+def _required(scenario: str | None) -> str:
+    if not scenario:
+        raise ValueError("give a scenario (a built-in name or a .toml file), or --replay RUN")
+    return scenario
+
+
+def _replayed(args: argparse.Namespace) -> Scenario:
+    """The scenario of the run ``--replay`` names, which must be a virtual-time emulation."""
+    if args.scenario or args.overrides:
+        raise ValueError("--replay RUN reruns RUN's own scenario: give no scenario and no --set")
+    source = rundir.open_existing(args.replay)
+    if source.manifest.get("kind") != "emulation":
+        raise ValueError(f"{args.replay} is not an emulated run (kind {source.manifest.get('kind')!r})")
+    sc = load(str(args.replay / "scenario.toml"))
+    if sc.raw["time"]["clock"] != "virtual":
+        raise ValueError(f"{args.replay} ran on the wall clock, which no rerun repeats; "
+                         f"'swarm replay {args.replay}' re-executes its recorded ticks instead")
+    return sc
+
+
+def _confirm_replay(original: Path, rerun: Path) -> int:
+    from swarm.logdiff import differences
+
+    found = differences(original, rerun)
+    if not found:
+        print(f"identical logs: {rerun} repeats {original} (wall-clock fields aside)", file=sys.stderr)
+        return 0
+    print(f"the logs differ from {original}:", file=sys.stderr)
+    for d in found:
+        print(f"  {d.describe()}", file=sys.stderr)
+    return 1
 
 
 def twin_and_compare(sc: Scenario, run_path: Path) -> Path:

@@ -27,6 +27,7 @@ import pytest
 from harness import spawn, wait_for
 from test_emulator_e2e import emulate, simulate_sampled
 
+from swarm import cli
 from swarm.accounting import check_run, format_report
 from swarm.data import load_run
 from swarm.logdiff import differences
@@ -110,13 +111,16 @@ def test_every_fault_kind_in_virtual_time_comes_at_its_time_and_repeats(tmp_path
     """A timeline of kill, restart, pause, slow, skew, disturb and loss: each applied at its
     scripted time exactly, and the run repeats record for record (the run holds at each
     scripted time until the launcher has applied it)."""
-    scenario = str(SCENARIOS / "virtual-faults.toml")
     first, second = tmp_path / "first", tmp_path / "second"
-    swarm_run(first, scenario, log_dir=tmp_path)
-    swarm_run(second, scenario, log_dir=tmp_path)
+    swarm_run(first, str(SCENARIOS / "virtual-faults.toml"), log_dir=tmp_path)
+    # The second run is `swarm run --replay first`, which compares the logs itself (exit 1 if they differ).
+    rerun = subprocess.run([sys.executable, "-m", "swarm", "run", "--replay", str(first), "--quiet", "--out",
+                            str(second)], capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    assert rerun.returncode == 0 and "identical logs" in rerun.stderr, rerun.stderr
     assert [d.describe() for d in differences(first, second)] == []
     report = check_run(load_run(first))
     assert report.ok, format_report(report)
+    assert cli.main(["replay", str(first)]) == 0  # and every tick re-executes through the law
 
     events = [r for f in (first / "logs").glob("*.jsonl") for r in iter_jsonl(f) if r.get("kind") == "event"]
     applied = {r["fault"]["kind"]: r["t"] for r in events if r["event"] == "fault_applied"}
@@ -133,6 +137,24 @@ def test_every_fault_kind_in_virtual_time_comes_at_its_time_and_repeats(tmp_path
     stamps = {r["k"]: r["t"] for r in ticks(first, 1)}
     assert all(stamps[k] == pytest.approx(k * 0.02 + (0.05 if 300 <= k < 350 else 0.0), abs=1e-9)
                for k in range(250, 400))
+
+
+def test_replay_refuses_what_it_cannot_repeat(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A wall-clock run cannot be rerun identically; a simulation is not a run of processes."""
+    sim = tmp_path / "sim"
+    assert cli.main(["sim", "quick", "--quiet", "--out", str(sim), "--set", "time.duration=0.1"]) == 0
+    assert cli.main(["run", "--replay", str(sim)]) == 2
+    assert "is not an emulated run" in capsys.readouterr().err
+    assert cli.main(["run", "--replay", str(sim), "quick"]) == 2
+    assert "give no scenario" in capsys.readouterr().err
+    assert cli.main(["run"]) == 2
+    assert "give a scenario" in capsys.readouterr().err
+    wall = tmp_path / "wall"
+    (wall / "logs").mkdir(parents=True)
+    (wall / "manifest.json").write_text(json.dumps({"kind": "emulation"}))
+    (wall / "scenario.toml").write_text((sim / "scenario.toml").read_text())
+    assert cli.main(["run", "--replay", str(wall)]) == 2
+    assert "ran on the wall clock" in capsys.readouterr().err
 
 
 # -- liveness and what a user sees ---------------------------------------------------------------
