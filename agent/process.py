@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import queue
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any, cast
@@ -74,6 +75,8 @@ class AgentProcess:
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.world_gone = False  # its liveliness token went: no more input will come
         self.k: int | None = None  # virtual time: the index of the tick being run
+        self.pending: list[Any] = []  # virtual time: copies taken off the stream, for the next grant
+        self.lock = threading.Lock()  # virtual time: the input's thread against a fault request's
         self._slow: tuple[float, float, int] | None = None  # virtual time, a slow fault: (rate, t0, ticks)
         self.resumed: dict[str, Any] | None = None  # a restart's resume event, to log once its clock runs
 
@@ -88,7 +91,7 @@ class AgentProcess:
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
         if node.virtual:  # one ordered stream: copies of both kinds, then the grant to act on them
-            node.subscribe_raw(node.keys.phi_in(i), lambda key, payload: self.inbox.put(("input", payload, key)))
+            node.subscribe_raw(node.keys.phi_in(i), self._on_input)
         else:
             self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
             self.target_sub = node.subscribe_polled(node.keys.target_in(i))
@@ -206,13 +209,11 @@ class AgentProcess:
 
     # -- virtual time (swarm.virtual) ------------------------------------------
     def _virtual_loop(self) -> None:
-        """Act on the world's grants, in the order of the input stream: every copy before a grant is
-        taken in at the grant's time; ``publish`` moves the body and sends pose and phi^alpha,
-        ``compute`` runs the law on what was heard. Faults apply between grants, at the current time.
-        The world's ``stop``, behind its last copy, ends the run."""
+        """Virtual time: the input is handled as it comes, on Zenoh's thread (:meth:`_on_input`);
+        this thread applies fault requests between grants, at the current time, and waits for the
+        end: the world's ``stop``, behind its last copy, or its token gone."""
         node = self.node
-        pending: list[Any] = []
-        gone_at: float | None = None  # (wall, monotonic) when the world's token went
+        gone_at: float | None = None  # (monotonic) when the world's token went
         while not node.stopping.is_set():
             if gone_at is not None and time.monotonic() - gone_at > WORLD_GONE_GRACE:
                 node.stop("the world is gone")  # and its stop never came: it died
@@ -223,22 +224,33 @@ class AgentProcess:
                 continue
             if kind == "end":  # the token can overtake the world's last copies and its stop: wait for them
                 gone_at = time.monotonic()
-            elif kind != "input":
-                self._take(kind, msg, extra, node.now())
             else:
-                for m in node.accept_batch(extra, msg, ("phi", "target", "grant", "stop")):
-                    if m.kind == "grant":
-                        if self._on_grant(m, pending, extra):
-                            pending = []
-                    elif m.kind == "stop":
-                        self._take_pending(pending, extra)
-                        pending = []
-                        node.stop("duration reached")
-                    else:
-                        pending.append(m)
-        received, self.core.received = self.core.received, []
-        if received:
-            node.write({"kind": "drain", "t": node.now(), "rx": received})
+                with self.lock:
+                    self._take(kind, msg, extra, node.now())
+        with self.lock:
+            received, self.core.received = self.core.received, []
+            if received:
+                node.write({"kind": "drain", "t": node.now(), "rx": received})
+
+    def _on_input(self, key: str, payload: bytes) -> None:
+        """One put of the world, in the order of the stream: every copy before a grant is taken in at
+        the grant's time; ``publish`` moves the body and sends pose and phi^alpha, ``compute`` runs
+        the law on what was heard. On Zenoh's thread: no hand-off, no second thread to wake."""
+        node = self.node
+        with self.lock:
+            if node.stopping.is_set():
+                return
+            for m in node.accept_batch(key, payload, ("phi", "target", "grant", "stop")):
+                if m.kind == "grant":
+                    if self._on_grant(m, self.pending, key):
+                        self.pending = []
+                elif m.kind == "stop":
+                    self._take_pending(self.pending, key)
+                    self.pending = []
+                    node.stop("duration reached")
+                    self.inbox.put(("end", None, None))  # wake the loop
+                else:
+                    self.pending.append(m)
 
     def _take_pending(self, pending: list[Any], key: str) -> None:
         """Take in the copies that came before a grant (or the end), at the current time."""

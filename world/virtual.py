@@ -58,6 +58,7 @@ class VirtualDriver:
         self.answers: dict[int, tuple[M.TickMsg | M.PoseMsg, M.ReadyMsg]] = {}
         self.granted: set[int] = set()  # agents granted the publish step of the current instant
         self._pending_tick: dict[int, M.TickMsg | M.PoseMsg] = {}  # each answer's first half
+        self._outbox: dict[int, list[bytes]] = {}  # per agent: copies and grants for the next put
         # Scripted faults: the run holds at each of their times until the launcher has applied them.
         self.holds = sorted({f.at or 0.0 for f in F.timeline(sc.raw.get("faults"), sc.n)})
         self.held: float | None = None
@@ -174,16 +175,19 @@ class VirtualDriver:
         return M.encode(M.GrantMsg(src="world", seq=self.seq, t=t, step=step))
 
     def _deliver(self, t: float, grants: dict[int, bytes]) -> None:
-        """Send every copy due by ``t``: one put per agent, its copies in due order, then its grant."""
+        """Queue every copy due by ``t`` for its agent, in due order, then that agent's grant; the
+        puts go out at :meth:`_flush`. (The compute step of one instant and the publish step of
+        the next ride in one put: nothing can happen in between that the world would not know.)"""
         w = self.world
         per_dst: dict[int, list[Delivery]] = {}
         for d in w.relay.due(t):
             per_dst.setdefault(d.dst, []).append(d)
         for dst in sorted(set(per_dst) | set(grants)):
             copies = per_dst.get(dst, [])
-            payloads = [d.payload for d in copies] + ([grants[dst]] if dst in grants else [])
-            for first in range(0, len(payloads), M.MAX_BATCH):
-                w.out[("phi", dst)].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
+            queued = self._outbox.setdefault(dst, [])
+            queued += [d.payload for d in copies]
+            if dst in grants:
+                queued.append(grants[dst])
             w.counts["delivered"] += len(copies)
             for kind in ("target", "phi"):
                 part = [d for d in copies if d.kind == kind]
@@ -193,6 +197,14 @@ class VirtualDriver:
                     w.node.write({"kind": "out", "type": kind, "dst": dst, "t": max(d.time for d in part),
                                   "src": [d.src for d in part], "seq": [d.seq for d in part],
                                   "due": [d.time for d in part]})
+
+    def _flush(self) -> None:
+        """One put per agent of what :meth:`_deliver` queued for it (split at MAX_BATCH)."""
+        out = self.world.out
+        for dst, payloads in self._outbox.items():
+            for first in range(0, len(payloads), M.MAX_BATCH):
+                out[("phi", dst)].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
+        self._outbox = {}
 
     def _status(self) -> None:
         now = time.monotonic()
@@ -207,6 +219,7 @@ class VirtualDriver:
         while not node.stopping.is_set():
             T = min(self.next_tick.values(), default=math.inf)
             if self.holds and self.holds[0] <= min(T, self.sc.duration):
+                self._flush()
                 self._hold(self.holds.pop(0))
                 continue  # (a fault may have changed who ticks when)
             if T > self.sc.duration + 1e-9:
@@ -216,8 +229,10 @@ class VirtualDriver:
                 self.target_until = T + V.TARGET_LOOKAHEAD
                 w.grant_target.put(self._grant(self.target_until, "until"))
             needed = min(self.target_last, math.floor(T / V.target_period(self.sc) + 1e-9))
-            self._wait_for(lambda: self.target_seen >= needed or self._target_dead(),  # noqa: B023 (called here)
-                           lambda: "the target's state")
+            if self.target_seen < needed:  # (rare: it runs ahead) the agents need not wait for it
+                self._flush()
+                self._wait_for(lambda: self.target_seen >= needed or self._target_dead(),  # noqa: B023
+                               lambda: "the target's state")
             with w.lock:
                 clock.t = T
                 while self.target_states and self.target_states[0].t <= T:
@@ -225,11 +240,12 @@ class VirtualDriver:
                     w._clear_due(msg.t)
                     w._relay_target(msg, msg.t)
                 w._clear_due(T)
-                T = min(self.next_tick.values(), default=math.inf)  # (a token may have gone meanwhile)
+                # (the agents granted: those alive now, whose token did not go meanwhile)
                 self.granted = {i for i in self.alive if self.next_tick.get(i) == T}
                 self.answers = {}
                 grant = self._grant(T, "publish")
                 self._deliver(T, {i: grant for i in self.granted})
+            self._flush()
             self._wait_for(lambda: all(i in self.answers or i not in self.alive for i in self.granted),
                            lambda: "agents " + ", ".join(str(i) for i in sorted(self.granted - set(self.answers))))
             with w.lock:
@@ -250,4 +266,5 @@ class VirtualDriver:
         with w.lock:
             clock.t = w.until
             self._deliver(w.until, {})  # what comes due within the grace after the last tick
+            self._flush()
             node.stop("duration reached")
