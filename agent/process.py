@@ -244,7 +244,10 @@ class AgentProcess:
                 if m.kind == "grant":
                     if self._on_grant(m, self.pending, key):
                         self.pending = []
-                elif m.kind == "stop":
+                elif m.kind == "stop":  # behind the copies due by the world's end: taken in then
+                    clock = node.clock
+                    assert isinstance(clock, VirtualClock)
+                    clock.t = max(clock.t, m.t)
                     self._take_pending(self.pending, key)
                     self.pending = []
                     node.stop("duration reached")

@@ -1,4 +1,4 @@
-"""End to end: the emulator against the ideal simulator, the network it was asked
+"""End to end on the wall clock: the emulator's outcome, the network it was asked
 for, the run directory it leaves.
 
 Every emulated run here is a real ``swarm run`` (router, world, target and one
@@ -8,26 +8,18 @@ the runs live in the session's shared temporary directory behind a file lock
 (:func:`emulate`), so the two workers run different runs side by side and reuse
 each other's.  Module-scoped fixtures load them.
 
-What the comparisons with the sampled simulation can and cannot expect
-(measured on a 2-core machine, paper-case1 at time scales 2 and 4, two runs at once):
+A wall-clock run depends on when each process got the CPU, so the assertions
+here are the ones that hold under load: the paper's qualitative outcome, the
+law computed at the agent's own tick times, the network's statistics, the
+accounting, the run directory. The comparison with the sampled simulation
+tick for tick, exact to 1e-9, is in tests/test_virtual_time.py, on virtual
+time, where it can be exact.
 
-* With k3 = 0 the agents do not interact, and an emulated agent computes
-  exactly the sampled law at the times it really ticked (checked to 1 um by
-  replaying it).  Its tick times are not exactly the sampled simulation's:
-  later ticks come a little late (p99 9-17 ms sim here) and the body moves
-  with the held input over the real interval.  The first tick is computed
-  ahead of the epoch and stamped t = 0 (its inputs are known in advance), so
-  no agent starts behind; before that change, agents woke 0.2-17 ms late at
-  t = 0 and kept a phase offset of up to 6.5 cm for the whole run.  What is
-  left: positions within 1 cm of the sampled run, pair (2, 3)'s minimum
-  0.2146-0.2274 m before the disturbance (sampled 0.2155 m) and
-  0.1767-0.1874 m after (sampled 0.1783 m) in 6 runs.  So the paper's strict
-  outcome is asserted on the emulated run too, and the pair minima must match
-  the sampled run's within 2 cm (plus half of any start deficit, which is
-  now ~0: it stays in the bound in case a first tick is ever late again).
-* With k3 = 2 the barrier interactions at the range boundary make phases
-  diverge: compare outcomes and errors, not positions.  Every pair stays far
-  above 0.2 m (>= 0.44 m in 15 runs), so the strict outcome is asserted.
+Margins of the outcome assertions (paper-case1 at time scale 2, measured on a
+2-core machine): with k3 = 0, pair (2, 3)'s minimum was 0.2146-0.2274 m before
+the disturbance (sampled 0.2155 m) and 0.1767-0.1874 m after (sampled 0.1783
+m) in 6 runs, so the strict outcome (above 0.2 m before, under it after) is
+asserted. With k3 = 2 every pair stayed far above 0.2 m (>= 0.44 m in 15 runs).
 """
 
 from __future__ import annotations
@@ -176,21 +168,6 @@ def pair_minima(data: RunData, split: float = DISTURBANCE_START) -> dict[tuple[i
     return out
 
 
-def start_deficit(data: RunData) -> dict[int, float]:
-    """How far behind each emulated agent starts: |u| at its first tick x that tick's time
-    (it stood still until then, while the sampled agent moved from t = 0)."""
-    return {i: float(np.linalg.norm(a.u[0]) * max(a.t[0], 0.0)) for i, a in data.agents.items()}
-
-
-def final_errors(data: RunData, rho: float, t: float) -> dict[int, tuple[float, float]]:
-    """(radius error, plane error) of each agent at time ``t``, interpolated between its
-    ticks (so that a late or skipped last tick does not shift the comparison's phase)."""
-    return {
-        i: (float(np.interp(t, a.t, a.radial) - rho), float(np.interp(t, a.t, a.plane)))
-        for i, a in data.agents.items()
-    }
-
-
 # -- paper case 1 against the sampled simulation ------------------------------------------
 
 
@@ -233,49 +210,6 @@ def test_k3_0_emulated_agents_run_the_sampled_law_at_their_own_tick_times(case1_
     assert worst < 1e-6
 
 
-def test_k3_0_emulated_trajectories_follow_the_sampled_simulation(
-    case1_k3_0: RunData, sampled: dict[float, RunData]
-) -> None:
-    """Each emulated pose against the sampled trajectory at the same time.
-
-    The sampled trajectory is piecewise linear (zero-order hold), so
-    interpolating it is exact.  What stays of the start deficit is a phase
-    offset of 0.25-0.45 x the deficit (module docstring): the 90th percentile
-    of the deviation must be within 3 cm + half the deficit (the 3 cm for
-    later late ticks; in 20 runs the largest used 57% of that).  A late tick makes a
-    one-tick spike (up to 18 cm seen), so the maximum is only bounded against
-    a runaway.  The first 0.5 s are left out: there the agents converge from
-    their different starts.
-    """
-    ref, deficit = sampled[0.0], start_deficit(case1_k3_0)
-    for i in case1_k3_0.ids:
-        a, b = case1_k3_0.agents[i], ref.agents[i]
-        p_ref = np.stack([np.interp(a.t, b.t, b.p[:, k]) for k in range(3)], axis=-1)
-        dev = np.linalg.norm(a.p - p_ref, axis=1)[a.t >= 0.5]
-        typical = float(np.percentile(dev, 90))
-        assert typical < 0.03 + 0.5 * deficit[i], f"agent {i}: {typical:.3f} m, start deficit {deficit[i]:.3f} m"
-        assert dev.max() < 0.5, f"agent {i}: {dev.max():.3f} m"
-
-
-def test_k3_0_emulated_run_reproduces_the_outcome(case1_k3_0: RunData, sampled: dict[float, RunData]) -> None:
-    """Every pair's minimum distance, before and after the disturbance, within
-    2 cm + half the two agents' start deficits of the sampled run's (in 20 runs
-    the largest difference used 52% of that).  Where the sampled margin to
-    0.2 m is larger than that, this is the paper's outcome itself."""
-    emu, ref, deficit = pair_minima(case1_k3_0), pair_minima(sampled[0.0]), start_deficit(case1_k3_0)
-    for (i, j), minima in emu.items():
-        tol = 0.02 + 0.5 * (deficit[i] + deficit[j])
-        for k, when in ((0, "before"), (1, "after")):
-            assert abs(minima[k] - ref[(i, j)][k]) < tol, (
-                f"pair ({i}, {j}) {when} t = {DISTURBANCE_START:g} s: {minima[k]:.4f} m emulated, "
-                f"{ref[(i, j)][k]:.4f} m sampled, tolerance {tol:.4f} m; start deficits {deficit}"
-            )
-    # The disturbance pushes pair (2, 3) together as in the sampled run (by 3.75 cm; 2.2-4.2 cm
-    # in 20 emulated runs): a phase offset moves both minima alike, so their difference stays.
-    closing, ref_closing = emu[(2, 3)][0] - emu[(2, 3)][1], ref[(2, 3)][0] - ref[(2, 3)][1]
-    assert closing > 0.01 and abs(closing - ref_closing) < 0.025, (emu[(2, 3)], ref[(2, 3)])
-
-
 def test_k3_0_emulated_run_shows_the_papers_outcome(case1_k3_0: RunData) -> None:
     """The paper's Fig. 2(d) on the emulated swarm: every pair above 0.2 m before the
     disturbance, pair (2, 3) under it after (margins of 1.5 and 2 cm; see the module docstring)."""
@@ -287,45 +221,6 @@ def test_k3_0_emulated_run_shows_the_papers_outcome(case1_k3_0: RunData) -> None
 def test_k3_2_emulated_run_keeps_every_pair_apart(case1_k3_2: RunData) -> None:
     minima = pair_minima(case1_k3_2)
     assert all(min(m) > DELTA0 for m in minima.values()), minima
-
-
-@pytest.mark.parametrize(("run", "k3"), [("case1_k3_0", 0.0), ("case1_k3_2", 2.0)])
-def test_final_errors_match_the_sampled_simulation(
-    request: pytest.FixtureRequest, sampled: dict[float, RunData], run: str, k3: float
-) -> None:
-    """Radius and plane errors at the end of the run, emulated against sampled.
-
-    Plane error: alpha^T p_it obeys its own linear equation, forced only by the
-    disturbance's x component, so it is the same function of time in both runs;
-    they differ by the tick timing times its rate (<= 0.1 m/s x a few tens of
-    ms).  Measured <= 0.4 mm in 35 runs; tolerance 5 mm.
-
-    Radius error: under the disturbance it keeps oscillating with the orbit
-    phase (amplitude 0.047 m, RMS 0.027 m in the sampled run).  Its RMS over the
-    last 5 s (1.6 periods of the disturbance) does not depend on the phase:
-    measured within 6.3 mm of the sampled one in 35 runs (2 mm but under heavy
-    load); tolerance 10 mm.  Its final value does: with k3 = 0 the phase offset
-    is small (a few cm on a 1 m circle), so the final values differ by the
-    amplitude x that offset plus the effect of a late last tick: measured
-    <= 13 mm in 20 runs, tolerance 30 mm (3% of rho).  With k3 = 2 the phases
-    diverge, so the final value is not compared.
-    """
-    data: RunData = request.getfixturevalue(run)
-    rho = float(data.scenario["law"]["rho"])
-    ref = sampled[k3]
-    t_end = min(a.t[-1] for d in (data, ref) for a in d.agents.values())
-    emu_err, ref_err = final_errors(data, rho, t_end), final_errors(ref, rho, t_end)
-
-    def rms(i: int, d: RunData) -> float:
-        a = d.agents[i]
-        return float(np.sqrt(np.mean((a.radial[a.t >= d.agents[i].t[-1] - 5.0] - rho) ** 2)))
-
-    for i in data.ids:
-        (r_e, z_e), (r_s, z_s) = emu_err[i], ref_err[i]
-        assert abs(z_e - z_s) < 0.005, f"agent {i} plane error at t={t_end:.3f}: {z_e:.5f} emulated, {z_s:.5f} sampled"
-        assert abs(rms(i, data) - rms(i, ref)) < 0.01, f"agent {i} radius RMS: {rms(i, data):.5f} vs {rms(i, ref):.5f}"
-        if k3 == 0:
-            assert abs(r_e - r_s) < 0.03, f"agent {i} radius error at t={t_end:.3f}: {r_e:.5f} vs {r_s:.5f}"
 
 
 # -- the network it was asked for -----------------------------------------------------------

@@ -107,6 +107,20 @@ def test_an_impaired_virtual_run_repeats_exactly_under_load(tmp_path: Path) -> N
     assert any(r["nbrs"] for r in ticks(first, 2))
 
 
+def test_a_phased_impaired_virtual_run_balances_and_replays(tmp_path: Path) -> None:
+    """Eight agents on random phases through a network that delays, jitters, loses, duplicates
+    and reorders: every copy is accounted for (the last ticks' copies and the target's last state
+    included, which come after some agents' last tick) and every tick re-executes exactly."""
+    run = tmp_path / "run"
+    swarm_run(run, "paper-case2", *VIRTUAL, "agents.positions=[]", "agents.count=8", "time.duration=3",
+              "time.phase=random", "network.delay=0.02", "network.jitter=0.01", "network.loss=0.1",
+              "network.duplicate=0.05", "network.reorder=true", "law.d=1.5", log_dir=tmp_path)
+    report = check_run(load_run(run))
+    assert report.ok, format_report(report)
+    assert report.counts.duplicates > 0 and report.counts.dropped.get("loss", 0) > 0
+    assert cli.main(["replay", str(run)]) == 0
+
+
 def test_every_fault_kind_in_virtual_time_comes_at_its_time_and_repeats(tmp_path: Path) -> None:
     """A timeline of kill, restart, pause, slow, skew, disturb and loss: each applied at its
     scripted time exactly, and the run repeats record for record (the run holds at each

@@ -263,8 +263,18 @@ class VirtualDriver:
                 self._deliver(T, {i: grant for i in answered})
                 self.granted = set()
             self._status()
+        # The target's last states (after the last tick, with phases) and what comes due within
+        # the grace after the last tick: relayed and delivered as in a wall-clock run's end.
+        if self.target_seen < self.target_last and not node.stopping.is_set():
+            self._flush()
+            self._wait_for(lambda: self.target_seen >= self.target_last or self._target_dead(),
+                           lambda: "the target's last state")
         with w.lock:
+            for msg in self.target_states:
+                w._clear_due(msg.t)
+                w._relay_target(msg, msg.t)
+            self.target_states = []
             clock.t = w.until
-            self._deliver(w.until, {})  # what comes due within the grace after the last tick
+            self._deliver(w.until, {})
             self._flush()
             node.stop("duration reached")
