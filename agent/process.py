@@ -77,6 +77,8 @@ class AgentProcess:
         self.k: int | None = None  # virtual time: the index of the tick being run
         self.pending: list[Any] = []  # virtual time: copies taken off the stream, for the next grant
         self.lock = threading.Lock()  # virtual time: the input's thread against a fault request's
+        self.early: list[tuple[str, bytes]] | None = []  # virtual time: input before the start, in order
+        self.failure: str | None = None  # virtual time: why handling the input failed (a bug)
         self._slow: tuple[float, float, int] | None = None  # virtual time, a slow fault: (rate, t0, ticks)
         self.resumed: dict[str, Any] | None = None  # a restart's resume event, to log once its clock runs
 
@@ -213,6 +215,10 @@ class AgentProcess:
         this thread applies fault requests between grants, at the current time, and waits for the
         end: the world's ``stop``, behind its last copy, or its token gone."""
         node = self.node
+        with self.lock:  # what came before the start message, in its order; then the callback acts itself
+            early, self.early = self.early, None
+            for key, payload in early or []:
+                self._take_input_put(key, payload)
         gone_at: float | None = None  # (monotonic) when the world's token went
         while not node.stopping.is_set():
             if gone_at is not None and time.monotonic() - gone_at > WORLD_GONE_GRACE:
@@ -231,29 +237,46 @@ class AgentProcess:
             received, self.core.received = self.core.received, []
             if received:
                 node.write({"kind": "drain", "t": node.now(), "rx": received})
+        if self.failure is not None:
+            raise RuntimeError(f"agent {node.ident}: handling the world's input failed: {self.failure}")
 
     def _on_input(self, key: str, payload: bytes) -> None:
+        """One put of the world, on Zenoh's thread: no hand-off, no second thread to wake (before the
+        start message, kept for the loop). A bug here stops the agent, which the world then drops
+        and the launcher reports, rather than leaving the run waiting for its answer."""
+        with self.lock:
+            if self.early is not None:
+                self.early.append((key, payload))
+                return
+            try:
+                self._take_input_put(key, payload)
+            except Exception as exc:
+                log.exception("agent %s: handling the world's input failed", self.node.ident)
+                self.failure = f"{type(exc).__name__}: {exc}"
+                self.node.stop("internal error")
+                self.inbox.put(("end", None, None))  # wake the loop
+
+    def _take_input_put(self, key: str, payload: bytes) -> None:
         """One put of the world, in the order of the stream: every copy before a grant is taken in at
         the grant's time; ``publish`` moves the body and sends pose and phi^alpha, ``compute`` runs
-        the law on what was heard. On Zenoh's thread: no hand-off, no second thread to wake."""
+        the law on what was heard."""
         node = self.node
-        with self.lock:
-            if node.stopping.is_set():
-                return
-            for m in node.accept_batch(key, payload, ("phi", "target", "grant", "stop")):
-                if m.kind == "grant":
-                    if self._on_grant(m, self.pending, key):
-                        self.pending = []
-                elif m.kind == "stop":  # behind the copies due by the world's end: taken in then
-                    clock = node.clock
-                    assert isinstance(clock, VirtualClock)
-                    clock.t = max(clock.t, m.t)
-                    self._take_pending(self.pending, key)
+        if node.stopping.is_set():
+            return
+        for m in node.accept_batch(key, payload, ("phi", "target", "grant", "stop")):
+            if m.kind == "grant":
+                if self._on_grant(m, self.pending, key):
                     self.pending = []
-                    node.stop("duration reached")
-                    self.inbox.put(("end", None, None))  # wake the loop
-                else:
-                    self.pending.append(m)
+            elif m.kind == "stop":  # behind the copies due by the world's end: taken in then
+                clock = node.clock
+                assert isinstance(clock, VirtualClock)
+                clock.t = max(clock.t, m.t)
+                self._take_pending(self.pending, key)
+                self.pending = []
+                node.stop("duration reached")
+                self.inbox.put(("end", None, None))  # wake the loop
+            else:
+                self.pending.append(m)
 
     def _take_pending(self, pending: list[Any], key: str) -> None:
         """Take in the copies that came before a grant (or the end), at the current time."""
