@@ -173,7 +173,7 @@ class AgentCore:
         known = self._target_at(now)
         if known is None:
             return None
-        return L.agent_law(self.p, known[0], known[1], [], self.params).phi_array
+        return L.agent_bearing(self.p, known[0], self.params)
 
     def decide(self, now: float, k: int, late: float = 0.0) -> tuple[dict, np.ndarray | None]:
         """Run the law at ``now`` on what was heard (the body already moved there): the tick's

@@ -121,7 +121,8 @@ def _role(cmdline: list[str]) -> str:
 def _cpu(events: list[dict[str, Any]], source: str) -> float:
     """CPU seconds between a process's start and stop events."""
     cpu = {e["event"]: e.get("cpu") for e in events if e.get("source") == source and e["event"] in ("start", "stop")}
-    return float(cpu["stop"] - cpu["start"]) if None not in (cpu.get("start"), cpu.get("stop")) else float("nan")
+    start, stop = cpu.get("start"), cpu.get("stop")
+    return float(stop - start) if start is not None and stop is not None else float("nan")
 
 
 def pct(x: Any, q: float) -> float:

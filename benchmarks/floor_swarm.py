@@ -36,7 +36,8 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -127,46 +128,20 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
         transport: str = "tcp") -> dict[str, Any]:
     me = [sys.executable, "-m", "benchmarks.floor_swarm"]
     fanout = min(fanout, n - 1)
-    with router_for(transport, workdir) as (session, endpoint):
-        alive: set[str] = set()
-        ready = threading.Event()
+    epoch_file = workdir / "epoch"
 
-        def on_token(sample: Any) -> None:
-            alive.add(str(sample.key_expr))
-            if len(alive) == n + 1:
-                ready.set()
+    def commands(endpoint: str) -> list[list[str]]:
+        world_cmd = [*me, "--role", "world", "--endpoint", endpoint, "--n", str(n), "--fanout", str(fanout),
+                     "--duration", str(duration), "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file)]
+        agent_cmds = []
+        for i in range(1, n + 1):
+            offset = (i - 1) / (n * rate) if phase == "spread" else 0.0
+            agent_cmds.append([*me, "--role", "agent", "--id", str(i), "--endpoint", endpoint, "--rate", str(rate),
+                               "--duration", str(duration), "--phase-offset", str(offset),
+                               "--epoch-file", str(epoch_file), "--out", str(workdir / f"agent-{i}.json")])
+        return [world_cmd, *agent_cmds]
 
-        watcher = session.liveliness().declare_subscriber(f"{PREFIX}/alive/**", on_token)
-        router = psutil.Process()
-        epoch_file = workdir / "epoch"
-        procs = []
-        try:
-            start = time.time()
-            procs.append(subprocess.Popen([*me, "--role", "world", "--endpoint", endpoint, "--n", str(n),
-                                           "--fanout", str(fanout), "--duration", str(duration),
-                                           "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file)],
-                                          start_new_session=True))
-            for i in range(1, n + 1):
-                offset = (i - 1) / (n * rate) if phase == "spread" else 0.0
-                procs.append(subprocess.Popen([*me, "--role", "agent", "--id", str(i), "--endpoint",
-                                               endpoint, "--rate", str(rate), "--duration", str(duration),
-                                               "--phase-offset", str(offset), "--epoch-file", str(epoch_file),
-                                               "--out", str(workdir / f"agent-{i}.json")], start_new_session=True))
-            if not ready.wait(120):
-                raise RuntimeError(f"floor swarm: only {len(alive)} of {n + 1} processes came up")
-            ready_after = time.time() - start
-            epoch = time.time() + 0.5
-            epoch_file.write_text(repr(epoch))
-            cpu0 = router.cpu_times()
-            for p in procs:
-                p.wait(timeout=duration + 60)
-            cpu1 = router.cpu_times()
-        finally:
-            watcher.undeclare()
-            for p in procs:
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
+    launched = launch(commands, workdir, transport, timeout=duration + 60)
     agents = [json.loads((workdir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     w = json.loads((workdir / "world.json").read_text())
     ticks = sum(a["ticks"] for a in agents)
@@ -178,15 +153,69 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
         "agents_cores": sum(a["cpu"] for a in agents) / duration,
         "world_cores": w["cpu"] / duration,
-        "router_cores": (cpu1.user + cpu1.system - cpu0.user - cpu0.system) / duration,
+        "router_cores": launched.router_cpu / duration,
         "on_time": float(np.mean(late <= 0.1 / rate)),
         "relay_p50_ms": float(np.percentile(latency, 50)) if len(latency) else float("nan"),
         "relay_p99_ms": float(np.percentile(latency, 99)) if len(latency) else float("nan"),
         "published_p50_ms": float(np.percentile(out_after, 50)) if len(out_after) else float("nan"),
         "published_p99_ms": float(np.percentile(out_after, 99)) if len(out_after) else float("nan"),
         "copies_per_s": w["copies"] / duration,
-        "ready_s": ready_after,
+        "ready_s": launched.ready_s,
     }
+
+
+@dataclass(frozen=True)
+class Launched:
+    ready_s: float  # wall s from the first spawn until every process had declared its token
+    router_cpu: float  # CPU s of this process (the router) from the epoch until every process exited
+
+
+def launch(commands: Callable[[str], list[list[str]]], workdir: Path, transport: str = "tcp",
+           timeout: float = 120.0) -> Launched:
+    """Start a router in this process, then the processes ``commands(endpoint)`` (each in its own
+    session group); once every one of them has declared a token under ``floor/alive/``, write the
+    epoch to ``workdir/epoch`` and wait for them all to exit (at most ``timeout`` s). Whatever is
+    still running at the end, an error included, is killed and waited for."""
+    with router_for(transport, workdir) as (session, endpoint):
+        cmds = commands(endpoint)
+        alive: set[str] = set()
+        ready = threading.Event()
+
+        def on_token(sample: Any) -> None:
+            alive.add(str(sample.key_expr))
+            if len(alive) == len(cmds):
+                ready.set()
+
+        watcher = session.liveliness().declare_subscriber(f"{PREFIX}/alive/**", on_token)
+        router = psutil.Process()
+        procs: list[subprocess.Popen[bytes]] = []
+        try:
+            start = time.time()
+            procs += [subprocess.Popen(cmd, start_new_session=True) for cmd in cmds]
+            if not ready.wait(120):
+                raise RuntimeError(f"floor swarm: only {len(alive)} of {len(cmds)} processes came up")
+            ready_after = time.time() - start
+            epoch = time.time() + 0.5
+            (workdir / "epoch").write_text(repr(epoch))
+            cpu0 = router.cpu_times()
+            deadline = time.monotonic() + timeout
+            while any(p.poll() is None for p in procs):
+                if any(p.returncode for p in procs):
+                    break  # one failed: the others may wait for it for ever (killed below)
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"floor swarm: still running after {timeout:.0f} s")
+                time.sleep(0.2)
+            cpu1 = router.cpu_times()
+        finally:
+            watcher.undeclare()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        bad = [p.args for p in procs if p.returncode != 0]  # (killed above: -9)
+        if bad:
+            raise RuntimeError(f"floor swarm: {len(bad)} processes failed, the first: {bad[0]!r}")
+    return Launched(ready_after, cpu1.user + cpu1.system - cpu0.user - cpu0.system)
 
 
 def wait_epoch(path: Path, timeout: float = 120.0) -> float:

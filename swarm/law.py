@@ -241,6 +241,13 @@ def in_range(a: Sequence[float], b: Sequence[float], d: float) -> bool:
     return dx * dx + dy * dy + dz * dz <= d * d
 
 
+def in_range_matrix(a: Array, b: Array, d: float) -> NDArray[np.bool_]:
+    """(len(a), len(b)): :func:`in_range` of every a_i and b_j, by the same floating-point operations."""
+    diff = a[:, None, :] - b[None, :, :]
+    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
+    return x * x + y * y + z * z <= d * d
+
+
 def bearing(p: ArrayLike, target_p: ArrayLike, params: LawParams) -> tuple[Array, Array, Array, NDArray[np.bool_]]:
     """phi^alpha of eq. (24) for positions ``p`` (n, 3).
 
@@ -590,18 +597,18 @@ def _one_inputs(p: Any, target_p: Any, target_v: Any, neighbour_phi: Any) -> tup
     return pp, tp, tv, nb
 
 
-def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -> AgentLaw:
-    """:func:`bearing`, :func:`_evaluate` and :meth:`LogBarrier.slope` / ``value`` for one
-    agent and an all-true mask, written out on Python floats.
+def agent_bearing(p: Array | Sequence[float], target_p: Array | Sequence[float], params: LawParams) -> Array:
+    """phi^alpha of one agent, (3,): the bearing :func:`agent_law` starts from (the same code), without
+    the rest of the law (what a virtual-time tick publishes before its law runs)."""
+    pp, tp = _fast_vec3(p), _fast_vec3(target_p)
+    if pp is None or tp is None or not math.isfinite(pp[0] + pp[1] + pp[2] + tp[0] + tp[1] + tp[2]):
+        return agent_law(p, target_p, (0.0, 0.0, 0.0), [], params).phi_array  # validates, or the slow path
+    return _bearing_one(pp, tp, params)[4][0]
 
-    Each step names the batch expression it reproduces; element-wise expressions
-    keep their operation order, reductions and the logarithm run in numpy on
-    arrays of the batch's shapes (fresh C-contiguous (1, 3), (1, m) and
-    (1, m, 3)).  The mask drops out: a mask of ones multiplies by 1.0 and
-    selects the unmasked branch, which changes no bit.
-    """
+
+def _bearing_one(p: _Vec, tp: _Vec, params: LawParams) -> tuple[float, float, bool, _Vec, Array]:
+    """:func:`bearing` for one agent on Python floats: (plane, radial, on_axis, phi, phi as (1, 3))."""
     a0, a1, a2 = params.alpha  # the floats of params._alpha
-    barrier: LogBarrier = params.barrier  # type: ignore[assignment]
     # bearing: pit = p - target_p; plane = pit @ alpha; proj = pit - plane alpha;
     # radial = sqrt(einsum(proj, proj)); phi = proj / radial, or the fallback on the axis
     x0, x1, x2 = p[0] - tp[0], p[1] - tp[1], p[2] - tp[2]
@@ -616,6 +623,22 @@ def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -
     else:
         f0, f1, f2 = q0 / radial, q1 / radial, q2 / radial
         phi_arr = np.array([[f0, f1, f2]])
+    return plane, radial, on_axis, (f0, f1, f2), phi_arr
+
+
+def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -> AgentLaw:
+    """:func:`bearing`, :func:`_evaluate` and :meth:`LogBarrier.slope` / ``value`` for one
+    agent and an all-true mask, written out on Python floats.
+
+    Each step names the batch expression it reproduces; element-wise expressions
+    keep their operation order, reductions and the logarithm run in numpy on
+    arrays of the batch's shapes (fresh C-contiguous (1, 3), (1, m) and
+    (1, m, 3)).  The mask drops out: a mask of ones multiplies by 1.0 and
+    selects the unmasked branch, which changes no bit.
+    """
+    a0, a1, a2 = params.alpha  # the floats of params._alpha
+    barrier: LogBarrier = params.barrier  # type: ignore[assignment]
+    plane, radial, on_axis, (f0, f1, f2), phi_arr = _bearing_one(p, tp, params)
     # tangent = phi @ Omega(alpha)^T; diff = phi - neighbour_phi; x = einsum(diff, diff)
     tangent = phi_arr @ params._cross_t
     t0, t1, t2 = tangent[0].tolist()

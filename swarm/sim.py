@@ -54,16 +54,9 @@ class SimResult:
 
 def adjacency(p: np.ndarray, d: float) -> np.ndarray:
     """a_ij = 1 iff ||p_i - p_j|| <= d, i != j (eq. 20), as :func:`swarm.law.in_range` decides it."""
-    adj = within(p, p, d)
+    adj = L.in_range_matrix(p, p, d)
     np.fill_diagonal(adj, False)
     return adj
-
-
-def within(a: np.ndarray, b: np.ndarray, d: float) -> np.ndarray:
-    """(len(a), len(b)): whether a_i and b_j are within d, by the operations of :func:`swarm.law.in_range`."""
-    diff = a[:, None, :] - b[None, :, :]
-    x, y, z = diff[..., 0], diff[..., 1], diff[..., 2]
-    return x * x + y * y + z * z <= d * d
 
 
 def simulate(
@@ -222,7 +215,7 @@ def _simulate_phased(
             p = at(s)
             tp, tv, ud = known(s)
             last_phi[group] = L.bearing(p[group], tp, params)[0]
-            reached[group] = within(p[group], p, d)
+            reached[group] = L.in_range_matrix(p[group], p, d)
             reached[group, group] = False
             hears = reached[:, group].T  # (g, n): whose latest message reached each of the group
             nbr = np.argsort(~hears, axis=1, kind="stable")  # neighbours first, in id order

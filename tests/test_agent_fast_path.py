@@ -425,3 +425,17 @@ def test_the_agents_tick_is_the_old_one(data) -> None:
             assert phin is not None and phio is not None
             assert_same_array(np.asarray(phin), np.asarray(phio), "phi")
         assert_same_array(new.p, old.p, "p")
+
+
+def test_the_bearing_alone_is_the_laws_own() -> None:
+    """agent_bearing (what a virtual-time tick publishes before its law runs) is bit for bit the
+    phi^alpha agent_law computes, on random states, on the target's axis and off the fast path."""
+    rng = np.random.default_rng(7)
+    params = load("paper-case1").law
+    for _ in range(2000):
+        p, tp = rng.normal(0, 3, 3), rng.normal(0, 3, 3)
+        if rng.random() < 0.05:
+            p = tp + np.array([rng.normal(), 0.0, 0.0])  # on the axis: the fallback bearing
+        for args in ((p, tp.tolist()), (p.tolist(), tp), (p.astype(np.float32), tp)):
+            got = L.agent_bearing(*args, params)
+            assert got.tobytes() == L.agent_law(args[0], args[1], [0.0, 0.0, 0.0], [], params).phi_array.tobytes()

@@ -30,6 +30,7 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Container
 from typing import Any
 
 import numpy as np
@@ -98,6 +99,7 @@ class World:
         self.until = sc.duration + GRACE
         self.n_agents = sc.n
         self._virtual: VirtualDriver | None = None
+        self.deferred: list[dict[str, Any]] | None = None  # records to write later (see write)
 
     def serve(self) -> int:
         return self.node.serve(self._loop, setup=self._setup)
@@ -178,12 +180,12 @@ class World:
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
                 self._relay_phi(msg, now)
 
-    def _relay_phi(self, msg: M.TickMsg, now: float) -> None:
+    def _relay_phi(self, msg: M.TickMsg, now: float, reach: Container[int] | None = None) -> None:
         self.input_lag = now - msg.t
         payload = M.phi_of(msg)  # all agents hear of a tick is its phi^alpha
         self.counts["sent"] += 1
         out_of_range: list[int] = []
-        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, out_of_range=out_of_range)
+        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, out_of_range=out_of_range, reach=reach)
         self._log_sent("phi", msg.src, msg.seq, msg.t, now, records, out_of_range)
 
     def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
@@ -205,8 +207,17 @@ class World:
             distance.append(_finite_or_none(r.distance))
             if r.reason is not None:
                 self.dropped[r.reason] = self.dropped.get(r.reason, 0) + 1
-        self.node.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
-                         "range": [] if out_of_range is None else out_of_range, "dst": dst, "due": due, "reason": reason, "distance": distance})
+        self.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
+                    "range": [] if out_of_range is None else out_of_range, "dst": dst, "due": due, "reason": reason,
+                    "distance": distance})
+
+    def write(self, record: dict[str, Any]) -> None:
+        """A record for the log, now, or kept for later while ``deferred`` is a list (the virtual
+        driver writes what decides nothing after the step's puts are out)."""
+        if self.deferred is None:
+            self.node.write(record)
+        else:
+            self.deferred.append(record)
 
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Container, Sequence
 from typing import Literal, NamedTuple, TypeAlias
 
 from swarm.law import in_range
@@ -172,7 +172,7 @@ class Relay:
 
     def send_phi(
         self, src: int, payload: bytes, send_time: float, *, seq: int | None = None,
-        out_of_range: list[int] | None = None,
+        out_of_range: list[int] | None = None, reach: Container[int] | None = None,
     ) -> list[Record]:
         """Relay an agent's phi message to every other known agent.
 
@@ -191,6 +191,10 @@ class Relay:
             If given, the receivers beyond ``comm_range`` are appended to it
             instead of being returned as ``"range"`` records (a busy caller
             that only lists them is spared one object per receiver).
+        reach : container of int, optional
+            The receivers within ``comm_range`` of the sender, if the caller
+            decided it already for all senders at once (with
+            :func:`swarm.law.in_range_matrix` on these poses: the same decision).
 
         Returns
         -------
@@ -217,13 +221,13 @@ class Relay:
         p_src, poses, comm_range = held[0], self._poses, self.comm_range
         for j in peers:
             p_dst = poses[j][0]
-            distance = math.dist(p_src, p_dst)
-            if in_range(p_src, p_dst, comm_range):  # (eq. 20 exactly as the simulator decides it)
-                self._schedule("phi", src, j, seq, send_time, distance, payload, records)
+            # (eq. 20 exactly as the simulator decides it; ``reach``, if given, decided it so)
+            if in_range(p_src, p_dst, comm_range) if reach is None else j in reach:
+                self._schedule("phi", src, j, seq, send_time, math.dist(p_src, p_dst), payload, records)
             elif out_of_range is not None:
                 out_of_range.append(j)
             else:
-                records.append(Record("phi", src, j, seq, send_time, "dropped", distance, reason="range"))
+                records.append(Record("phi", src, j, seq, send_time, "dropped", math.dist(p_src, p_dst), reason="range"))
         return records
 
     def send_target(

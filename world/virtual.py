@@ -14,12 +14,14 @@ import queue
 import time
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import zenoh
 
 from swarm import faults as F
 from swarm import messages as M
 from swarm import virtual as V
 from swarm.clock import VirtualClock
+from swarm.law import in_range_matrix
 from world.relay import Delivery
 
 if TYPE_CHECKING:
@@ -194,17 +196,30 @@ class VirtualDriver:
                 if part:
                     # Published, in virtual time, when the last of them came due: nothing could tell
                     # a later put from that one, as the agent takes them in at its next grant anyway.
-                    w.node.write({"kind": "out", "type": kind, "dst": dst, "t": max(d.time for d in part),
+                    w.write({"kind": "out", "type": kind, "dst": dst, "t": max(d.time for d in part),
                                   "src": [d.src for d in part], "seq": [d.seq for d in part],
                                   "due": [d.time for d in part]})
 
     def _flush(self) -> None:
-        """One put per agent of what :meth:`_deliver` queued for it (split at MAX_BATCH)."""
-        out = self.world.out
+        """One put per agent of what :meth:`_deliver` queued for it (split at MAX_BATCH); then the
+        records of what was decided, written while the agents work."""
+        w = self.world
         for dst, payloads in self._outbox.items():
             for first in range(0, len(payloads), M.MAX_BATCH):
-                out[("phi", dst)].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
+                w.out[("phi", dst)].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
         self._outbox = {}
+        records, w.deferred = w.deferred, []
+        for record in records or []:
+            w.node.write(record)
+
+    def _reach(self) -> dict[int, set[int]]:
+        """Who is within range of whom, from the poses the relay holds, all at once (what
+        Relay.send_phi would decide pair by pair: swarm.law.in_range_matrix)."""
+        relay = self.world.relay
+        ids = sorted(relay.agents)
+        poses = np.array([relay.pose(i) for i in ids], dtype=float).reshape(len(ids), 3)
+        within = in_range_matrix(poses, poses, relay.comm_range)
+        return {i: {ids[b] for b in np.flatnonzero(row)} - {i} for i, row in zip(ids, within)}
 
     def _status(self) -> None:
         now = time.monotonic()
@@ -215,6 +230,7 @@ class VirtualDriver:
     # -- the loop ---------------------------------------------------------------
     def run(self) -> None:
         w, node, clock = self.world, self.node, self.clock
+        w.deferred = []
         self._wait_for(lambda: True, lambda: "")
         while not node.stopping.is_set():
             T = min(self.next_tick.values(), default=math.inf)
@@ -255,10 +271,11 @@ class VirtualDriver:
                     w.relay.update_pose(i, tick.p, tick.t)
                     w.ticks.on_tick(i, tick.seq, tick.t)
                     self.next_tick[i] = ready.next
+                reach = self._reach()
                 for i in answered:
                     tick = self.answers[i][0]
                     if tick.kind == "tick":
-                        w._relay_phi(tick, T)
+                        w._relay_phi(tick, T, reach[i])
                 grant = self._grant(T, "compute")
                 self._deliver(T, {i: grant for i in answered})
                 self.granted = set()
@@ -277,4 +294,5 @@ class VirtualDriver:
             clock.t = w.until
             self._deliver(w.until, {})
             self._flush()
+            w.deferred = None
             node.stop("duration reached")
