@@ -12,6 +12,7 @@ import logging
 import math
 import queue
 import time
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -88,8 +89,8 @@ class VirtualDriver:
                     self.target_seen = msg.seq
                     self.target_states.append(msg)
         else:
+            src = keys.agent_of(key)
             for msg in node.accept_batch(key, payload, ("tick", "pose", "ready")):
-                src = keys.agent_of(key)
                 if msg.src != src:
                     node.refuse(key, f"field 'src': expected {src!r} (from the key expression), got {msg.src!r}")
                 elif msg.kind == "ready" and msg.src in self.syncing:
@@ -154,7 +155,7 @@ class VirtualDriver:
         """The target's token went, and what it sent before has had time to arrive: it died."""
         return self.target_gone_at is not None and time.monotonic() - self.target_gone_at > TARGET_GONE_GRACE
 
-    def _wait_for(self, done: Any, what: Any) -> None:
+    def _wait_for(self, done: Callable[[], Any], what: Callable[[], str]) -> None:
         """Take inputs until ``done()``; say who holds the run up after STALL_WARNING wall seconds."""
         inbox, warned, since = self.world.inbox, False, time.monotonic()
         while not done() and not self.node.stopping.is_set():
