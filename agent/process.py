@@ -265,8 +265,7 @@ class AgentProcess:
             return
         for m in node.accept_batch(key, payload, ("phi", "target", "grant", "stop")):
             if m.kind == "grant":
-                if self._on_grant(m, self.pending, key):
-                    self.pending = []
+                self._on_grant(m, key)
             elif m.kind == "stop":  # behind the copies due by the world's end: taken in then
                 clock = node.clock
                 assert isinstance(clock, VirtualClock)
@@ -291,8 +290,8 @@ class AgentProcess:
             else:
                 core.on_target(m, now)
 
-    def _on_grant(self, grant: M.GrantMsg, pending: list[Any], key: str) -> bool:
-        """Act on a grant; True if the copies before it were taken in."""
+    def _on_grant(self, grant: M.GrantMsg, key: str) -> None:
+        """Act on a grant: take in the copies before it (a ``sync`` leaves them for the next one)."""
         clock = self.node.clock
         assert isinstance(clock, VirtualClock)
         sc, i = self.node.scenario, cast(int, self.node.ident)
@@ -301,16 +300,17 @@ class AgentProcess:
         if grant.step == "sync":  # the run holds at t (scripted faults): say this agent is idle
             self.node.flush()  # (a kill now loses nothing it did)
             self.tick_pub.put(M.encode(M.ReadyMsg(src=i, seq=self.k or 0, t=clock.now(), next=grant.t)))
-            return False
-        self._take_pending(pending, key)
+            return
+        self._take_pending(self.pending, key)
+        self.pending = []
         now = clock.now()
         if grant.step == "compute":
             if self.k is not None:
                 record, _ = self.core.decide(now, self.k)
                 self.node.write(record)
-            return True
+            return
         if grant.step != "publish":
-            return True
+            return
         for ident, (fault, applied) in list(self.faults.items()):
             if fault.duration is not None and grant.t >= applied + fault.duration:
                 self._clear(ident, now, "duration over")
@@ -337,7 +337,6 @@ class AgentProcess:
                            else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist()))
         ready = M.ReadyMsg(src=i, seq=self.k, t=now, next=t_next)
         self.tick_pub.put(M.encode_batch([M.encode(tick), M.encode(ready)]))
-        return True
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
         """One item of the inbox: a fault request (refused once the run is over), or the world's

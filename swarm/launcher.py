@@ -188,6 +188,7 @@ class Launcher:
         self.fault_control: FaultControl | None = None
         self.clock: tuple[float, float] | None = None  # (epoch, scale) once started
         self._cpu_at_start = (0.0, 0.0)  # (machine busy, this run's) CPU seconds at the start
+        self.virtual = scenario.raw["time"]["clock"] == "virtual"
         self._released = -math.inf  # virtual time: the latest hold of the world released
 
     # -- the whole run -------------------------------------------------------
@@ -234,7 +235,7 @@ class Launcher:
         self.fault_control = FaultControl(
             session, self.keys, self.sc.n, self, now=self.sim_now, event=self._event,
             timeline=F.timeline(self.sc.raw.get("faults"), self.sc.n),
-            virtual=self.sc.raw["time"]["clock"] == "virtual",
+            virtual=self.virtual,
         )
 
     def _spawn(self, endpoint: str) -> None:
@@ -286,7 +287,7 @@ class Launcher:
         self._cpu_at_start = (_busy_cpu(), self._own_cpu())  # the machine's and this run's, from here on
         self.run_dir.update(epoch=epoch, scale=scale)
         self.clock = (epoch, scale)
-        virtual = self.sc.raw["time"]["clock"] == "virtual"
+        virtual = self.virtual
         # The world lingers 0.5 s for in-flight copies; in virtual time the processes end the run themselves.
         end_wall = math.inf if virtual else epoch + (self.sc.duration + 1.0) / scale
         last_print = last_cpu = 0.0
@@ -345,7 +346,7 @@ class Launcher:
             query.reply(self.keys.fault, json.dumps(reply).encode())
         self.fault_control.tick()
         held = _number(self.live.world.get("held"))
-        if self.fault_control.virtual and held is not None and held > self._released:
+        if self.virtual and held is not None and held > self._released:
             # The world holds the run at a scripted fault's time: tick() has applied what was due.
             self._wait_for_restarts()
             try:
@@ -368,7 +369,7 @@ class Launcher:
         """The run's simulated time: from the wall clock, or in virtual time the world's last word."""
         if self.clock is None:
             return -1.0
-        if self.sc.raw["time"]["clock"] == "virtual":
+        if self.virtual:
             t = _number(self.live.world.get("t"))
             return 0.0 if t is None else t
         epoch, scale = self.clock
@@ -443,7 +444,7 @@ class Launcher:
             return
         epoch, scale = self.clock
         wall = max(1e-9, time.time() - epoch)
-        if self.sc.raw["time"]["clock"] == "virtual":  # no real time to keep: how fast it went instead
+        if self.virtual:  # no real time to keep: how fast it went instead
             sim_seconds = min(self.sc.duration, max(0.0, self.sim_now()))
             self.run_dir.update(speed={"sim_seconds": sim_seconds, "wall_seconds": wall, "speed_up": sim_seconds / wall})
             return
