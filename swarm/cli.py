@@ -212,10 +212,8 @@ def _fault_table(faults) -> str:
 def cmd_fault(args: argparse.Namespace) -> int:
     import json
 
-    import zenoh
-
-    from swarm import faults
-    from swarm.transport import Keys, TransportOptions, open_session
+    from swarm import access, faults
+    from swarm.transport import Keys, TransportError, TransportOptions, open_session
 
     run = rundir.open_existing(_run_path(args.run))
     if run.manifest.get("kind") != "emulation":
@@ -235,9 +233,13 @@ def cmd_fault(args: argparse.Namespace) -> int:
         request = {"op": "apply", "fault": fault.to_dict()}
     keys = Keys(run.run_id)
     try:
-        with open_session(TransportOptions(connect=(run.manifest["endpoint"],))) as session:
+        login = access.read_login(run.path, "fault")
+    except access.AccessError as exc:
+        raise CliError(str(exc)) from None
+    try:
+        with open_session(TransportOptions(connect=(run.manifest["endpoint"],), login=login)) as session:
             replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
-    except zenoh.ZError:
+    except TransportError:
         # The manifest still says running, but nobody answers: the launcher died without finishing it.
         raise CliError(f"run {run.run_id} is not running: nothing answers at {run.manifest['endpoint']} "
                        "(its launcher is gone; its manifest still says 'running')") from None

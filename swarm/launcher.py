@@ -39,6 +39,7 @@ import numpy as np
 import psutil
 import zenoh
 
+from swarm import access
 from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
@@ -49,7 +50,6 @@ from swarm.procs import Child, describe_status, stop_all
 from swarm.scenario import Scenario, load
 from swarm.transport import (
     Keys,
-    TransportError,
     TransportOptions,
     add_transport_args,
     open_session,
@@ -84,6 +84,12 @@ def add_parser(sub: Any, scenario_args: Callable[..., None]) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument(
+        "--no-auth", action="store_true",
+        help="no logins and no access control on the run's router: anyone who reaches it may speak on the "
+        "run's keys (by default every process has its own per-run login, and may only publish and hear "
+        "its own keys; RUN/observer.json5 lets any Zenoh tool watch)",
+    )
+    p.add_argument(
         "--twin", action="store_true",
         help="afterwards, also run the ideal sampled simulation of the same scenario (into RUN/twin) "
         "and compare the two (RUN/compare/compare.html)",
@@ -111,7 +117,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         launcher_class: type[Launcher] = ExternalLauncher
     else:
         launcher_class = Launcher
-    launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet)
+    launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet,
+                              auth=not args.no_auth)
     code = launcher.run()
     print(run.path)
     if not args.quiet and not args.twin:
@@ -170,12 +177,15 @@ def twin_and_compare(sc: Scenario, run_path: Path) -> Path:
 class Launcher:
     def __init__(
         self, scenario: Scenario, run: rundir.RunDir, opts: TransportOptions, *,
-        ready_timeout: float = READY_TIMEOUT, status: bool = True,
+        ready_timeout: float = READY_TIMEOUT, status: bool = True, auth: bool = True,
     ) -> None:
         self.sc = scenario
         self.run_dir = run
         self.opts = opts
         self.keys = Keys(run.run_id)
+        # Logins and the access-control list on the run's own router (a router joined with
+        # --connect is someone else's: its rules apply).
+        self.auth = auth and not opts.connect
         self.ready_timeout = ready_timeout
         self.show_status = status
         self.children: list[Child] = []
@@ -198,7 +208,7 @@ class Launcher:
         status = "failed"
         try:
             with self._session() as (session, endpoint):
-                self._event("router", endpoint=endpoint)
+                self._event("router", endpoint=endpoint, access=self._access(endpoint))
                 self._declare(session)
                 self._spawn(endpoint)
                 ready = self._wait_ready()
@@ -221,7 +231,21 @@ class Launcher:
         if self.opts.connect:
             # Join an existing router (multi-host runs): children connect to it too.
             return _joined(self.opts)
-        return start_router_with(self.opts.listen)
+        if not self.auth:
+            return start_router_with(self.opts.listen)
+        credentials = access.new_credentials(self.sc.n)
+        access.write_credentials(self.run_dir.path, credentials)
+        self._observer = access.Login("observer", credentials["observer"])
+        return start_router_with(self.opts.listen, access.router_auth(self.run_dir.path, self.keys, self.sc.n))
+
+    def _access(self, endpoint: str) -> str:
+        """Who may speak on the run's keys (the manifest's ``access``); writes the observer's config."""
+        if not self.auth:
+            return "the router's own" if self.opts.connect else "open (--no-auth)"
+        shown = self.opts.listen[0] if self.opts.listen else endpoint
+        path = access.write_observer_config(self.run_dir.path, shown, self._observer)
+        self.run_dir.update(access="per-identity logins and access control", observer=path.name)
+        return "per-identity"
 
     def _declare(self, session: zenoh.Session) -> None:
         self.token = session.liveliness().declare_token(self.keys.alive("launcher", 0))
@@ -606,22 +630,20 @@ def _counts(x: Any, old: tuple[int, int, int]) -> tuple[int, int, int]:
 @contextlib.contextmanager
 def _joined(opts: TransportOptions) -> Iterator[tuple[zenoh.Session, str]]:
     """A client session on an existing router; children connect to the same endpoint."""
-    with contextlib.ExitStack() as stack:
-        try:
-            session = stack.enter_context(open_session(opts))
-        except zenoh.ZError:
-            raise TransportError(f"--connect {', '.join(opts.connect)}: no Zenoh router answers there") from None
+    with open_session(opts) as session:  # (a TransportError names the endpoint if none answers)
         yield session, opts.connect[0]
 
 
 @contextlib.contextmanager
-def start_router_with(listen: tuple[str, ...]) -> Iterator[tuple[zenoh.Session, str]]:
+def start_router_with(
+    listen: tuple[str, ...], auth: access.RouterAuth | None = None
+) -> Iterator[tuple[zenoh.Session, str]]:
     """The run's router: a free loopback port, or the endpoints the user asked for."""
     if not listen:
-        with start_router() as (session, endpoint):
+        with start_router(auth=auth) as (session, endpoint):
             yield session, endpoint
     else:
-        with open_session(TransportOptions(mode="router", listen=listen)) as session:
+        with open_session(TransportOptions(mode="router", listen=listen, auth=auth)) as session:
             yield session, _loopback_for(listen[0])
 
 

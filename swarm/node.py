@@ -20,6 +20,7 @@ full), and never stops the process.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -29,6 +30,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -36,12 +38,13 @@ from typing import Any
 import zenoh
 
 from swarm import messages as M
+from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
 from swarm.faults import FaultError
 from swarm.logfile import JsonlWriter
 from swarm.rundir import RunDir, open_existing
 from swarm.scenario import Scenario, load
-from swarm.transport import Keys, TransportOptions, add_transport_args, open_session
+from swarm.transport import Keys, TransportError, TransportOptions, add_transport_args, open_session
 
 log = logging.getLogger(__name__)
 MALFORMED_LOGGED = 50
@@ -74,7 +77,10 @@ class Node:
         self.run: RunDir = open_existing(run_dir)
         self.scenario: Scenario = load(run_dir / "scenario.toml")
         self.keys = Keys(self.run.run_id)
-        self.opts = opts
+        try:  # the run's own credentials, unless the caller brought a login (swarm.access)
+            self.opts = opts if opts.login else replace(opts, login=read_login(run_dir, identity(role, ident)))
+        except AccessError as exc:
+            raise SystemExit(f"{role} {ident}: {exc}") from None
         name = f"agent-{ident}" if role == "agent" else role
         self._writer = JsonlWriter(self.run.logs / f"{name}.jsonl")
         self._write_lock = threading.Lock()
@@ -274,7 +280,11 @@ class Node:
             signal.signal(sig, self._on_signal)
         status = 0
         try:
-            with open_session(self.opts) as session:
+            with contextlib.ExitStack() as stack:
+                try:
+                    session = stack.enter_context(open_session(self.opts))
+                except TransportError as exc:  # no router, or it refused this process's login: say which
+                    raise SystemExit(f"{self.name}: {exc}") from None
                 self.session = session
                 self.subscribe(self.keys.control, ("start", "stop"), self._on_control)
                 self._undeclare.append(

@@ -43,6 +43,8 @@ from typing import Any, Literal, cast, get_args
 
 import zenoh
 
+from swarm.access import Login, RouterAuth
+
 __all__ = [
     "ENV_CONFIG",
     "ENV_CONNECT",
@@ -242,13 +244,17 @@ class TransportOptions:
 
     ``connect`` and ``listen`` are endpoints such as ``tcp/127.0.0.1:7447``.
     ``config`` is an optional Zenoh json5 file, loaded first; the other fields
-    override it where they are set (``mode`` always is).
+    override it where they are set (``mode`` always is). ``login`` is this
+    session's user and password (swarm.access); ``auth`` makes a router require
+    logins and apply the run's access-control list.
     """
 
     mode: Mode = "client"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = ()
     config: Path | None = None
+    login: Login | None = None
+    auth: RouterAuth | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -410,6 +416,13 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
     if listen is not None:
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
 
+    if opts.login is not None:
+        cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(opts.login.user))
+        cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(opts.login.password))
+    if opts.auth is not None:
+        cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.auth.dictionary.resolve())))
+        cfg.insert_json5("access_control", json.dumps(opts.auth.access_control))
+
     if opts.mode == "client" and not config_value(cfg, "connect/endpoints"):
         raise TransportError(
             "client mode needs a router to connect to: pass --connect "
@@ -423,7 +436,16 @@ def open_session(opts: TransportOptions) -> Iterator[zenoh.Session]:
     """Open a Zenoh session for ``opts`` and close it on exit, whatever happens."""
     init_logging()
     cfg = make_config(opts)
-    session = zenoh.open(cfg)
+    try:
+        session = zenoh.open(cfg)
+    except zenoh.ZError as exc:
+        if opts.mode != "client":
+            raise
+        who = f"as {opts.login.user!r}" if opts.login else "without a login"
+        raise TransportError(
+            f"cannot join the router at {', '.join(opts.connect) or 'the configured endpoints'} {who}: "
+            f"nothing answers there, or it refused the login ({exc})".replace("\n", " ")
+        ) from None
     try:
         yield session
     finally:
@@ -432,14 +454,15 @@ def open_session(opts: TransportOptions) -> Iterator[zenoh.Session]:
 
 @contextlib.contextmanager
 def start_router(
-    port: int | None = None, *, attempts: int = 5
+    port: int | None = None, *, attempts: int = 5, auth: RouterAuth | None = None
 ) -> Iterator[tuple[zenoh.Session, str]]:
     """Run a Zenoh router in this process on ``tcp/127.0.0.1:<port>``.
 
     Yields ``(session, endpoint)``; children connect with
     ``--connect <endpoint>``. Without ``port`` a free one is picked, and if
     another process takes it before Zenoh binds it, another is tried (up to
-    ``attempts`` times). The session is closed on exit.
+    ``attempts`` times). ``auth``: require logins and apply the access-control
+    list (swarm.access). The session is closed on exit.
     """
     init_logging()
     tries = 1 if port is not None else attempts
@@ -447,7 +470,7 @@ def start_router(
     for _ in range(tries):
         endpoint = f"tcp/{LOOPBACK}:{port if port is not None else free_loopback_port()}"
         try:
-            session = zenoh.open(make_config(TransportOptions(mode="router", listen=(endpoint,))))
+            session = zenoh.open(make_config(TransportOptions(mode="router", listen=(endpoint,), auth=auth)))
         except zenoh.ZError as exc:
             last = exc
             log.debug("router could not listen on %s: %s", endpoint, exc)

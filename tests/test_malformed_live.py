@@ -118,8 +118,10 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
     processes: ProcessSpawner, tmp_path: Path
 ) -> None:
     out = tmp_path / "run"
+    # An open router (--no-auth), as a misconfigured transport would be: what is tested here is each
+    # process's own validation; test_access.py tests that the run's router refuses these senders.
     launcher = processes(
-        [sys.executable, "-m", "swarm", "run", "quick", "--out", str(out),
+        [sys.executable, "-m", "swarm", "run", "quick", "--out", str(out), "--no-auth",
          "--set", f"time.duration={DURATION}", "--set", "time.scale=1"],
         name="swarm-run",
     )
