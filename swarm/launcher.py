@@ -241,7 +241,9 @@ class Launcher:
     def _access(self, endpoint: str) -> str:
         """Who may speak on the run's keys (the manifest's ``access``); writes the observer's config."""
         if not self.auth:
-            return "the router's own" if self.opts.connect else "open (--no-auth)"
+            said = "the joined router's own rules" if self.opts.connect else "open (--no-auth): anyone who reaches the router"
+            self.run_dir.update(access=said)
+            return "open"
         shown = self.opts.listen[0] if self.opts.listen else endpoint
         path = access.write_observer_config(self.run_dir.path, shown, self._observer)
         self.run_dir.update(access="per-identity logins and access control", observer=path.name)
