@@ -1,0 +1,93 @@
+"""A run across hosts: the launcher's router, the world, the target and each agent in its own network
+namespace with its own address, over TCP, with the run's logins and access control on.
+
+The launcher runs ``swarm run --external --listen tcp/<its address>:7447``; the others are started on
+their hosts as a user would start them (``python -m agent --run-dir RUN --connect ...``, the run
+directory shared). During the run agent 1's cable is unplugged for 1 s; a stranger on another host
+tries to join without a login.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from harness import ProcessSpawner, wait_for
+from netns import Hosts, unavailable
+
+WHY_NOT = unavailable()
+pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no network namespaces: {WHY_NOT}")
+
+N = 3
+DURATION = 6.0
+CUT_AT, CUT_FOR = 2.0, 1.0  # simulated s (time.scale 1: wall s too)
+HOSTS = ["world", "target", *(f"agent-{i}" for i in range(1, N + 1)), "stranger"]
+STRANGER = """
+import sys
+from swarm.transport import TransportError, TransportOptions, open_session
+try:
+    with open_session(TransportOptions(connect=(sys.argv[1],))):
+        print("joined")
+except TransportError as exc:
+    print("refused:", exc)
+"""
+
+
+def records(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def ticks_of(path: Path) -> list[dict[str, Any]]:
+    return [r for r in records(path) if r.get("kind") == "tick"] if path.exists() else []
+
+
+def test_a_run_across_namespaces_survives_a_cut_cable_and_refuses_a_stranger(
+    processes: ProcessSpawner, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    with Hosts(HOSTS) as hosts:
+        endpoint = f"tcp/{hosts.address['switch']}:7447"
+        launcher = processes(hosts.run_in("switch", [
+            sys.executable, "-m", "swarm", "run", "quick", "--external", "--listen", endpoint, "--out", str(run),
+            "--quiet", "--set", f"time.duration={DURATION:g}", "--set", "time.scale=1", "--set", "law.d=100"]),
+            name="launcher")
+        # The router is up, with the run's credentials written, once the observer's config is there.
+        wait_for(lambda: (run / "observer.json5").exists(), 30, what="the launcher's router", watch=[launcher])
+        node = ["--run-dir", str(run), "--connect", endpoint]
+        started = [processes(hosts.run_in(host, [sys.executable, "-m", *module, *node]), name=host)
+                   for host, module in [("world", ["world"]), ("target", ["target"]),
+                                        *((f"agent-{i}", ["agent", "--id", str(i)]) for i in range(1, N + 1))]]
+
+        stranger = subprocess.run(hosts.run_in("stranger", [sys.executable, "-c", STRANGER, endpoint]),
+                                  capture_output=True, text=True, timeout=60)
+        said = stranger.stdout.strip().splitlines()[-1]  # (after Zenoh's own log of the refusal)
+        assert said.startswith("refused:") and "without a login" in said, stranger
+
+        agent1 = run / "logs" / "agent-1.jsonl"
+        wait_for(lambda: any(t["t"] >= CUT_AT for t in ticks_of(agent1)), 60, what="agent 1 at the cut",
+                 watch=[launcher, *started])
+        hosts.cut("agent-1", down=True)
+        time.sleep(CUT_FOR)
+        hosts.cut("agent-1", down=False)
+
+        assert launcher.wait(60) == 0, launcher.output()
+        for proc in started:
+            assert proc.wait(30) == 0, proc.output()
+
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["status"] == "finished" and manifest["endpoint"] == endpoint
+    assert manifest["access"] == "per-identity logins and access control"
+    logs = run / "logs"
+    for i in range(1, N + 1):
+        assert ticks_of(logs / f"agent-{i}.jsonl")[-1]["t"] >= DURATION - 0.05, i
+    # The cut was real: agent 2 heard nothing from agent 1 for about its length, and then heard it again.
+    heard = [rx[3] for t in ticks_of(logs / "agent-2.jsonl") for rx in t["rx"] if rx[0] == 1]
+    gaps = [b - a for a, b in zip(heard, heard[1:])]
+    assert max(gaps) >= 0.8 * CUT_FOR and heard[-1] >= DURATION - 0.5, (max(gaps), heard[-1])
+    check = subprocess.run([sys.executable, "-m", "swarm", "check", str(run)], capture_output=True, text=True)
+    assert check.returncode == 0, check.stdout + check.stderr
