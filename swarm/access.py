@@ -201,13 +201,17 @@ def router_auth(run_path: Path, keys: Keys, n: int) -> RouterAuth:
     return RouterAuth(run_path / SECRETS / PASSWORDS, acl(keys, n))
 
 
-def write_observer_config(run_path: Path, endpoint: str, login: Login) -> Path:
-    """``RUN/observer.json5``: a Zenoh client configuration that may only listen to the run."""
+def write_observer_config(run_path: Path, endpoint: str, login: Login, ca: Path | None = None) -> Path:
+    """``RUN/observer.json5``: a Zenoh client configuration that may only listen to the run
+    (``ca``: the authority to verify a tls/ router against)."""
+    transport: dict[str, Any] = {"auth": {"usrpwd": {"user": login.user, "password": login.password}}}
+    if ca is not None:
+        transport["link"] = {"tls": {"root_ca_certificate": str(ca.resolve())}}
     config = {
         "mode": "client",
         "connect": {"endpoints": [endpoint]},
         "scouting": {"multicast": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": {"user": login.user, "password": login.password}}},
+        "transport": transport,
     }
     path = run_path / OBSERVER_CONFIG
     _write_private(path, "// Watch this run with any Zenoh tool (read-only: the router refuses anything else).\n"

@@ -137,6 +137,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--for", dest="duration", type=float, metavar="T", help="clear it after T simulated seconds")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the acknowledgement")
 
+    p = sub.add_parser(
+        "certs",
+        help="make TLS certificates for runs across hosts",
+        description="Make a certificate authority and the router's certificate in DIR (ca.pem, router.pem, "
+        "router.key, ca.key; keys mode 0600), valid for 30 days for the given addresses and for 127.0.0.1 "
+        "(the launcher's own children). Then: swarm run SCENARIO --tls DIR --listen tls/ADDRESS:7447; "
+        "processes on other hosts --connect tls/ADDRESS:7447 and find the authority in the run directory.",
+    )
+    p.add_argument("dir", type=Path, help="folder to write (made if missing; never overwritten)")
+    p.add_argument("--host", action="append", default=[], metavar="ADDRESS",
+                   help="an IP address or DNS name the processes connect to (repeat)")
+
     from swarm import launcher  # the emulator's flags live with it
 
     launcher.add_parser(sub, _scenario_args)
@@ -212,7 +224,7 @@ def _fault_table(faults) -> str:
 def cmd_fault(args: argparse.Namespace) -> int:
     import json
 
-    from swarm import access, faults
+    from swarm import access, faults, tls
     from swarm.transport import Keys, TransportError, TransportOptions, open_session
 
     run = rundir.open_existing(_run_path(args.run))
@@ -237,7 +249,8 @@ def cmd_fault(args: argparse.Namespace) -> int:
     except access.AccessError as exc:
         raise CliError(str(exc)) from None
     try:
-        with open_session(TransportOptions(connect=(run.manifest["endpoint"],), login=login)) as session:
+        opts = TransportOptions(connect=(run.manifest["endpoint"],), login=login, tls=tls.for_run(run.path))
+        with open_session(opts) as session:
             replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
     except TransportError:
         # The manifest still says running, but nobody answers: the launcher died without finishing it.
@@ -319,6 +332,18 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_certs(args: argparse.Namespace) -> int:
+    import datetime
+
+    from swarm import tls
+
+    hosts = list(dict.fromkeys([*args.host, "127.0.0.1"]))
+    made = tls.make_certificates(args.dir, hosts, now=datetime.datetime.now(datetime.timezone.utc))
+    print(f"{made.ca.parent}: authority {tls.CA}, router certificate {tls.CERTIFICATE} and key {tls.KEY}, "
+          f"for {', '.join(hosts)}")
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from swarm import launcher
 
@@ -326,4 +351,4 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"scenarios": cmd_scenarios, "sim": cmd_sim, "export": cmd_export, "run": cmd_run, "fault": cmd_fault, "check": cmd_check,
-            "replay": cmd_replay}
+            "replay": cmd_replay, "certs": cmd_certs}

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+from dataclasses import replace
 import os
 import json
 import logging
@@ -39,7 +40,7 @@ import numpy as np
 import psutil
 import zenoh
 
-from swarm import access
+from swarm import access, tls
 from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
@@ -50,6 +51,7 @@ from swarm.procs import Child, describe_status, stop_all
 from swarm.scenario import Scenario, load
 from swarm.transport import (
     Keys,
+    TransportError,
     TransportOptions,
     add_transport_args,
     open_session,
@@ -84,6 +86,12 @@ def add_parser(sub: Any, scenario_args: Callable[..., None]) -> None:
     )
     p.add_argument("--quiet", action="store_true", help="no status line")
     p.add_argument(
+        "--tls", type=Path, metavar="DIR",
+        help="encrypt the router's tls/ endpoints with the certificates in DIR (ca.pem, router.pem, router.key: "
+        "'swarm certs DIR --host ADDRESS' makes them); give --listen tls/ADDRESS:PORT. The authority's "
+        "certificate goes into RUN/tls/, where every process of the run finds it",
+    )
+    p.add_argument(
         "--no-auth", action="store_true",
         help="no logins and no access control on the run's router: anyone who reaches it may speak on the "
         "run's keys (by default every process has its own per-run login, and may only publish and hear "
@@ -110,6 +118,7 @@ def add_parser(sub: Any, scenario_args: Callable[..., None]) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     sc = _replayed(args) if args.replay else load(_required(args.scenario), args.overrides)
     opts = options_from_args(args)
+    certificates = router_tls(args.tls, opts) if args.tls is not None else None
     run = rundir.create(sc, kind="emulation", mode="emulated", out=args.out)
     if args.external:
         from swarm.external import ExternalLauncher
@@ -118,7 +127,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         launcher_class = Launcher
     launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet,
-                              auth=not args.no_auth)
+                              auth=not args.no_auth, certificates=certificates)
     code = launcher.run()
     print(run.path)
     if not args.quiet and not args.twin:
@@ -178,6 +187,7 @@ class Launcher:
     def __init__(
         self, scenario: Scenario, run: rundir.RunDir, opts: TransportOptions, *,
         ready_timeout: float = READY_TIMEOUT, status: bool = True, auth: bool = True,
+        certificates: tls.Tls | None = None,
     ) -> None:
         self.sc = scenario
         self.run_dir = run
@@ -186,6 +196,7 @@ class Launcher:
         # Logins and the access-control list on the run's own router (a router joined with
         # --connect is someone else's: its rules apply).
         self.auth = auth and not opts.connect
+        self.tls = certificates  # (--tls: router_tls)
         self.ready_timeout = ready_timeout
         self.show_status = status
         self.children: list[Child] = []
@@ -230,13 +241,16 @@ class Launcher:
     def _session(self) -> Any:
         if self.opts.connect:
             # Join an existing router (multi-host runs): children connect to it too.
-            return _joined(self.opts)
+            return _joined(replace(self.opts, tls=self.tls))
+        if self.tls is not None:
+            tls.give_to_run(self.tls, self.run_dir.path)
         if not self.auth:
-            return start_router_with(self.opts.listen)
+            return start_router_with(self.opts.listen, certificates=self.tls)
         credentials = access.new_credentials(self.sc.n)
         access.write_credentials(self.run_dir.path, credentials)
         self._observer = access.Login("observer", credentials["observer"])
-        return start_router_with(self.opts.listen, access.router_auth(self.run_dir.path, self.keys, self.sc.n))
+        auth = access.router_auth(self.run_dir.path, self.keys, self.sc.n)
+        return start_router_with(self.opts.listen, auth, self.tls)
 
     def _access(self, endpoint: str) -> str:
         """Who may speak on the run's keys (the manifest's ``access``); writes the observer's config."""
@@ -245,7 +259,8 @@ class Launcher:
             self.run_dir.update(access=said)
             return "open"
         shown = self.opts.listen[0] if self.opts.listen else endpoint
-        path = access.write_observer_config(self.run_dir.path, shown, self._observer)
+        ca = tls.for_run(self.run_dir.path)
+        path = access.write_observer_config(self.run_dir.path, shown, self._observer, None if ca is None else ca.ca)
         self.run_dir.update(access="per-identity logins and access control", observer=path.name)
         return "per-identity"
 
@@ -638,15 +653,23 @@ def _joined(opts: TransportOptions) -> Iterator[tuple[zenoh.Session, str]]:
 
 @contextlib.contextmanager
 def start_router_with(
-    listen: tuple[str, ...], auth: access.RouterAuth | None = None
+    listen: tuple[str, ...], auth: access.RouterAuth | None = None, certificates: tls.Tls | None = None
 ) -> Iterator[tuple[zenoh.Session, str]]:
     """The run's router: a free loopback port, or the endpoints the user asked for."""
     if not listen:
         with start_router(auth=auth) as (session, endpoint):
             yield session, endpoint
     else:
-        with open_session(TransportOptions(mode="router", listen=listen, auth=auth)) as session:
+        with open_session(TransportOptions(mode="router", listen=listen, auth=auth, tls=certificates)) as session:
             yield session, _loopback_for(listen[0])
+
+
+def router_tls(folder: Path, opts: TransportOptions) -> tls.Tls:
+    """The certificates of ``--tls``, which only mean something with a tls/ endpoint (joining a
+    router: its authority alone)."""
+    if not any(ep.startswith("tls/") for ep in (*opts.listen, *opts.connect)):
+        raise TransportError(f"--tls {folder}: give the router a tls/ endpoint too (--listen tls/ADDRESS:PORT)")
+    return tls.router_tls(folder) if not opts.connect else tls.Tls(folder / tls.CA)
 
 
 def _loopback_for(endpoint: str) -> str:

@@ -38,6 +38,7 @@ from typing import Any
 import zenoh
 
 from swarm import messages as M
+from swarm import tls
 from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
 from swarm.faults import FaultError
@@ -77,8 +78,9 @@ class Node:
         self.run: RunDir = open_existing(run_dir)
         self.scenario: Scenario = load(run_dir / "scenario.toml")
         self.keys = Keys(self.run.run_id)
-        try:  # the run's own credentials, unless the caller brought a login (swarm.access)
-            self.opts = opts if opts.login else replace(opts, login=read_login(run_dir, identity(role, ident)))
+        try:  # the run's own credentials and TLS authority, unless the caller brought its own
+            self.opts = replace(opts, login=opts.login or read_login(run_dir, identity(role, ident)),
+                                tls=opts.tls or tls.for_run(run_dir))
         except AccessError as exc:
             raise SystemExit(f"{role} {ident}: {exc}") from None
         name = f"agent-{ident}" if role == "agent" else role

@@ -44,6 +44,7 @@ from typing import Any, Literal, cast, get_args
 import zenoh
 
 from swarm.access import Login, RouterAuth
+from swarm.tls import Tls
 
 __all__ = [
     "ENV_CONFIG",
@@ -246,7 +247,8 @@ class TransportOptions:
     ``config`` is an optional Zenoh json5 file, loaded first; the other fields
     override it where they are set (``mode`` always is). ``login`` is this
     session's user and password (swarm.access); ``auth`` makes a router require
-    logins and apply the run's access-control list.
+    logins and apply the run's access-control list; ``tls``: the authority to
+    verify a ``tls/...`` router against (and a router's own certificate).
     """
 
     mode: Mode = "client"
@@ -255,6 +257,7 @@ class TransportOptions:
     config: Path | None = None
     login: Login | None = None
     auth: RouterAuth | None = None
+    tls: Tls | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -419,6 +422,11 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
     if opts.login is not None:
         cfg.insert_json5("transport/auth/usrpwd/user", json.dumps(opts.login.user))
         cfg.insert_json5("transport/auth/usrpwd/password", json.dumps(opts.login.password))
+    if opts.tls is not None:
+        cfg.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(str(opts.tls.ca.resolve())))
+        if opts.tls.certificate is not None and opts.tls.key is not None:
+            cfg.insert_json5("transport/link/tls/listen_certificate", json.dumps(str(opts.tls.certificate.resolve())))
+            cfg.insert_json5("transport/link/tls/listen_private_key", json.dumps(str(opts.tls.key.resolve())))
     if opts.auth is not None:
         cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(opts.auth.dictionary.resolve())))
         cfg.insert_json5("access_control", json.dumps(opts.auth.access_control))

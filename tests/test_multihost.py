@@ -1,5 +1,5 @@
 """A run across hosts: the launcher's router, the world, the target and each agent in its own network
-namespace with its own address, over TCP, with the run's logins and access control on.
+namespace with its own address, over TCP and over TLS, with the run's logins and access control on.
 
 The launcher runs ``swarm run --external --listen tcp/<its address>:7447``; the others are started on
 their hosts as a user would start them (``python -m agent --run-dir RUN --connect ...``, the run
@@ -29,9 +29,11 @@ CUT_AT, CUT_FOR = 2.0, 1.0  # simulated s (time.scale 1: wall s too)
 HOSTS = ["world", "target", *(f"agent-{i}" for i in range(1, N + 1)), "stranger"]
 STRANGER = """
 import sys
+from pathlib import Path
+from swarm.tls import for_run
 from swarm.transport import TransportError, TransportOptions, open_session
-try:
-    with open_session(TransportOptions(connect=(sys.argv[1],))):
+try:  # (with the run's authority, so that only the missing login can refuse it)
+    with open_session(TransportOptions(connect=(sys.argv[1],), tls=for_run(Path(sys.argv[2])))):
         print("joined")
 except TransportError as exc:
     print("refused:", exc)
@@ -46,15 +48,23 @@ def ticks_of(path: Path) -> list[dict[str, Any]]:
     return [r for r in records(path) if r.get("kind") == "tick"] if path.exists() else []
 
 
+@pytest.mark.parametrize("link", ["tcp", "tls"])
 def test_a_run_across_namespaces_survives_a_cut_cable_and_refuses_a_stranger(
-    processes: ProcessSpawner, tmp_path: Path
+    processes: ProcessSpawner, tmp_path: Path, link: str
 ) -> None:
     run = tmp_path / "run"
     with Hosts(HOSTS) as hosts:
-        endpoint = f"tcp/{hosts.address['switch']}:7447"
+        endpoint = f"{link}/{hosts.address['switch']}:7447"
+        tls = []
+        if link == "tls":  # certificates for the router's address, as a user makes them
+            made = subprocess.run([sys.executable, "-m", "swarm", "certs", str(tmp_path / "certs"),
+                                   "--host", hosts.address["switch"]], capture_output=True, text=True)
+            assert made.returncode == 0, made.stderr
+            tls = ["--tls", str(tmp_path / "certs")]
         launcher = processes(hosts.run_in("switch", [
-            sys.executable, "-m", "swarm", "run", "quick", "--external", "--listen", endpoint, "--out", str(run),
-            "--quiet", "--set", f"time.duration={DURATION:g}", "--set", "time.scale=1", "--set", "law.d=100"]),
+            sys.executable, "-m", "swarm", "run", "quick", "--external", "--listen", endpoint, *tls,
+            "--out", str(run), "--quiet",
+            "--set", f"time.duration={DURATION:g}", "--set", "time.scale=1", "--set", "law.d=100"]),
             name="launcher")
         # The router is up, with the run's credentials written, once the observer's config is there.
         wait_for(lambda: (run / "observer.json5").exists(), 30, what="the launcher's router", watch=[launcher])
@@ -63,7 +73,7 @@ def test_a_run_across_namespaces_survives_a_cut_cable_and_refuses_a_stranger(
                    for host, module in [("world", ["world"]), ("target", ["target"]),
                                         *((f"agent-{i}", ["agent", "--id", str(i)]) for i in range(1, N + 1))]]
 
-        stranger = subprocess.run(hosts.run_in("stranger", [sys.executable, "-c", STRANGER, endpoint]),
+        stranger = subprocess.run(hosts.run_in("stranger", [sys.executable, "-c", STRANGER, endpoint, str(run)]),
                                   capture_output=True, text=True, timeout=60)
         said = stranger.stdout.strip().splitlines()[-1]  # (after Zenoh's own log of the refusal)
         assert said.startswith("refused:") and "without a login" in said, stranger
