@@ -34,6 +34,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,10 +73,11 @@ CONFIGS = [
 ]
 
 
-def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale: float = 1.0) -> dict[str, Any]:
+def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale: float = 1.0,
+             extra: Sequence[str] = ()) -> dict[str, Any]:
     out = workdir / cfg.name
     cmd = [
-        sys.executable, "-m", "swarm", "run", "paper-case2", "--quiet", "--out", str(out),
+        sys.executable, "-m", "swarm", "run", "paper-case2", "--quiet", "--out", str(out), *extra,
         "--set", "agents.positions=[]", "--set", f"time.duration={duration}", "--set", f"network.delay={delay}",
         "--set", f"time.scale={scale}",
     ]
