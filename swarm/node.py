@@ -51,6 +51,20 @@ log = logging.getLogger(__name__)
 MALFORMED_LOGGED = 50
 POLLED_CAPACITY = 1 << 16  # samples a polled subscriber holds (a paused agent's input for minutes)
 START_TIMEOUT = 120.0  # wall seconds to wait for the launcher's start message
+START_WINDOW = 60.0  # wall s: a start's epoch is this close to now (the hosts' clocks are synchronised)
+
+
+def start_problem(msg: M.StartMsg, wall_now: float, started: bool) -> str | None:
+    """Why a start message cannot be this run's, or None: one start, from the launcher, with an
+    epoch about now (a forged one far ahead would hold every process forever)."""
+    if msg.src != "launcher":
+        return f"field 'src': a start comes from the launcher, not {msg.src!r}"
+    if started:
+        return "a second start (this process has its epoch already)"
+    if abs(msg.epoch - wall_now) > START_WINDOW:
+        return (f"field 'epoch': {msg.epoch - wall_now:+.6g} s from now "
+                f"(a start's epoch is within {START_WINDOW:g} s of its arrival)")
+    return None
 
 
 def node_parser(prog: str, description: str, *, with_id: bool) -> argparse.ArgumentParser:
@@ -92,6 +106,7 @@ class Node:
         self.told_to_stop = threading.Event()  # the launcher said stop, or is gone, or a signal came
         self.stop_reason = ""
         self.clock: SimClock | VirtualClock | None = None
+        self.wall_time: Callable[[], float] = time.time  # (a start's epoch is checked against it)
         # time.clock = "virtual": the clock moves only on the world's grants (swarm.virtual)
         self.virtual = self.scenario.raw["time"]["clock"] == "virtual"
         self.malformed: Counter[str] = Counter()
@@ -339,11 +354,18 @@ class Node:
 
     def _on_control(self, msg: M.StartMsg | M.StopMsg, key: str) -> None:
         if isinstance(msg, M.StopMsg):
+            if msg.src != "launcher":
+                self.refuse(key, f"field 'src': a stop on the control key comes from the launcher, not {msg.src!r}")
+                return
             self.told_to_stop.set()
             self.stop("launcher said stop")
-        elif not self.started.is_set():
-            self.clock = self._new_clock(msg.epoch, msg.scale)
-            self.started.set()
+            return
+        problem = start_problem(msg, self.wall_time(), self.started.is_set())
+        if problem is not None:
+            self.refuse(key, problem)
+            return
+        self.clock = self._new_clock(msg.epoch, msg.scale)
+        self.started.set()
 
     def _new_clock(self, epoch: float, scale: float) -> SimClock | VirtualClock:
         if self.virtual:
