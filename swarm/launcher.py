@@ -40,7 +40,7 @@ import numpy as np
 import psutil
 import zenoh
 
-from swarm import access, tls
+from swarm import access, outcome, tls
 from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
@@ -235,7 +235,7 @@ class Launcher:
             stop_all(self.children, grace=0.0)  # no-op when already stopped; never leave one behind
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
-            self._finish(status)
+            status = self._finish(status)
         return self._exit_code(status)
 
     def _session(self) -> Any:
@@ -460,8 +460,16 @@ class Launcher:
         self.control.put(M.encode(M.StopMsg(src="launcher", seq=1, t=0.0)))
         stop_all(self.children, grace=5.0)
 
-    def _finish(self, status: str) -> None:
+    def _finish(self, status: str) -> str:
+        """Record the run's end in the manifest and the log; the final status (``failed: ...`` if a
+        run that ended on time has no result to trust: swarm.outcome)."""
         died = [c.name for c in self.children if not c.killed_by and (c.died_early or c.poll() not in (0, None))]
+        if status == "finished" and not died:  # on time, every process exited 0: is there a result?
+            last = {access.identity(c.role, c.ident): c for c in self.children}  # (a restart shares its log)
+            found = outcome.problems(self.run_dir.logs, last, killed=[n for n, c in last.items() if c.killed_by])
+            if found:
+                status = "failed: " + "; ".join(found)
+                print(f"swarm run: {status}", file=sys.stderr)
         self.run_dir.update(
             status=status if not died else f"{status}; failed: {', '.join(died)}",
             finished=time.time(),
@@ -478,6 +486,7 @@ class Launcher:
         for c in self.children:
             if not c.killed_by and (c.died_early or c.poll() not in (0, None)):
                 print(f"swarm run: {c.report()}", file=sys.stderr)
+        return status
 
     def _record_load(self) -> None:
         """Whether the host kept up, in the manifest (``load``) and, if it did not, on stderr."""

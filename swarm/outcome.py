@@ -1,0 +1,75 @@
+"""Whether a run that ended on time has a result to trust: no empty success.
+
+The launcher's own view (every process exited 0 by the end) is not enough: a forged start can
+hold every agent off its clock, a world can hear nothing, a process can stop for a reason nobody
+gave. These checks read what the processes logged; any problem makes the run ``failed`` (exit 1)
+with the problem in its manifest.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+EXPECTED_STOPS = ("duration reached", "launcher said stop")
+"""Why a process may stop at the end of a good run: its time is over, or the launcher said so."""
+TAIL = 1 << 16  # bytes read from a log's end to find its stop event
+CHUNK = 1 << 20
+
+
+def count(path: Path, needle: bytes) -> int:
+    """How often ``needle`` occurs in the file, read in chunks. Each chunk is searched with the
+    last ``len(needle) - 1`` bytes before it, which hold no whole needle: one split between two
+    chunks is found once, and none twice."""
+    total, carry = 0, b""
+    with open(path, "rb") as f:
+        while chunk := f.read(CHUNK):
+            data = carry + chunk
+            total += data.count(needle)
+            carry = data[len(data) - len(needle) + 1:] if len(needle) > 1 else b""
+    return total
+
+
+def stop_event(path: Path) -> dict[str, Any] | None:
+    """The process's last ``stop`` event, from the end of its log; None if it wrote none."""
+    with open(path, "rb") as f:
+        f.seek(max(0, os.path.getsize(path) - TAIL))
+        lines = f.read().splitlines()
+    for line in reversed(lines):
+        if b'"event":"stop"' in line:
+            try:
+                record = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(record, dict):
+                return record
+    return None
+
+
+def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> list[str]:
+    """What makes a run that ended on time untrustworthy, one line each (empty: nothing).
+
+    ``names``: the processes of the run (``world``, ``target``, ``agent-<i>``); ``killed``: those a
+    fault killed on purpose (their log ends without a stop event).
+    """
+    names, killed = list(names), set(killed)
+    found: list[str] = []
+    missing = [n for n in names if not (logs / f"{n}.jsonl").is_file()]
+    found += [f"{n} wrote no log ({logs / f'{n}.jsonl'} is missing)" for n in missing]
+    agents = [n for n in names if n.startswith("agent-") and n not in missing]
+    if agents and not any(count(logs / f"{n}.jsonl", b'"kind":"tick"') for n in agents):
+        found.append("no agent ticked")
+    if "world" in names and "world" not in missing and not count(logs / "world.jsonl", b'"kind":"sent"'):
+        found.append("the world relayed nothing")
+    for n in names:
+        if n in missing or n in killed:
+            continue
+        stop = stop_event(logs / f"{n}.jsonl")
+        if stop is None:
+            found.append(f"{n} logged no stop event")
+        elif stop.get("reason") not in EXPECTED_STOPS:
+            found.append(f"{n} stopped because {stop.get('reason')!r}, which the launcher did not say")
+    return found

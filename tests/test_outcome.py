@@ -1,0 +1,63 @@
+"""No empty success: what makes a run that ended on time untrustworthy (swarm.outcome), on logs
+written here line by line as the processes write them."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from swarm import outcome
+
+NAMES = ["world", "target", "agent-1", "agent-2"]
+
+
+def stop(reason: str = "duration reached") -> dict[str, Any]:
+    return {"kind": "event", "t": 5.0, "event": "stop", "reason": reason, "malformed": {}}
+
+
+def good() -> dict[str, list[dict[str, Any]]]:
+    tick = {"kind": "tick", "t": 0.02, "k": 1}
+    return {"world": [{"kind": "sent", "type": "phi"}, stop()], "target": [{"kind": "state"}, stop()],
+            "agent-1": [tick, stop()], "agent-2": [tick, stop("launcher said stop")]}
+
+
+def write(logs: Path, content: dict[str, list[dict[str, Any]]]) -> Path:
+    logs.mkdir(exist_ok=True)
+    for name, records in content.items():
+        (logs / f"{name}.jsonl").write_text("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in records))
+    return logs
+
+
+def test_a_good_run_has_no_problem(tmp_path: Path) -> None:
+    assert outcome.problems(write(tmp_path / "logs", good()), NAMES) == []
+
+
+@pytest.mark.parametrize(("change", "says"), [
+    (lambda c: c.update({f"agent-{i}": [stop("launcher said stop")] for i in (1, 2)}), "no agent ticked"),
+    (lambda c: c.update(world=[stop()]), "the world relayed nothing"),
+    (lambda c: c.update(target=[{"kind": "state"}, stop("the launcher is gone")]),
+     "target stopped because 'the launcher is gone', which the launcher did not say"),
+    (lambda c: c["agent-2"].pop(), "agent-2 logged no stop event"),
+    (lambda c: c.pop("world"), "world wrote no log"),
+])
+def test_each_kind_of_empty_or_unexplained_end_is_named(tmp_path: Path, change: Any, says: str) -> None:
+    content = good()
+    change(content)
+    found = outcome.problems(write(tmp_path / "logs", content), NAMES)
+    assert any(says in p for p in found), found
+
+
+def test_an_agent_killed_by_a_fault_needs_no_stop_event(tmp_path: Path) -> None:
+    content = good()
+    content["agent-2"].pop()
+    assert outcome.problems(write(tmp_path / "logs", content), NAMES, killed=["agent-2"]) == []
+
+
+def test_count_finds_a_needle_split_between_chunks_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(outcome, "CHUNK", 7)
+    path = tmp_path / "f"
+    path.write_bytes(b'xx"kind":"tick"' * 5 + b"tail")
+    assert outcome.count(path, b'"kind":"tick"') == 5
