@@ -19,7 +19,6 @@ It never reads another agent's position.
 
 from __future__ import annotations
 
-import math
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -28,14 +27,7 @@ from typing import Any
 import numpy as np
 
 from swarm import law as L
-
-BEARING_TOLERANCE = 1e-6  # how far from unit norm, and from the target plane, a received phi^alpha may be
-# What a received message may claim at most, by this agent's clock: a stamp or sequence number
-# further ahead (a forged seq of 2**63 would make every genuine message after it look old), a
-# target farther or faster than any run has (1e308 m overflows the law).
-AHEAD = 60.0  # simulated seconds
-POSITION_BOUND = 1e6  # metres, per component
-SPEED_BOUND = 1e4  # m/s, per component
+from swarm import plausible
 from swarm.messages import PhiMsg, TargetMsg
 from swarm.records import agent_tick_record
 from swarm.scenario import Scenario
@@ -70,29 +62,15 @@ class AgentCore:
         self._ud_last: tuple[float, tuple[Callable[[float], Any], ...], np.ndarray] | None = None
 
     def check_phi(self, msg: PhiMsg, now: float) -> str | None:
-        """Why a delivered phi^alpha cannot be a neighbour's, or None. A phi^alpha is a unit vector
-        in the target plane, from an agent of this run, sent by now: anything else is refused
-        before it steers."""
-        if msg.src > self.scenario.n:
-            return f"field 'src': no agent {msg.src} in this run (its agents are 1..{self.scenario.n})"
-        ahead = _ahead(msg.t, msg.seq, float(self.scenario.raw["time"]["control_rate"]), now)
-        if ahead is not None:
-            return ahead
-        x, y, z = msg.phi
-        a = self.params.alpha
-        norm = math.hypot(x, y, z)  # (no overflow for huge components)
-        along = x * a[0] + y * a[1] + z * a[2]
-        if abs(norm - 1.0) > BEARING_TOLERANCE or abs(along) > BEARING_TOLERANCE:
-            return (f"field 'phi': not a unit vector in the target plane (|phi| = {norm:.6g}, "
-                    f"alpha . phi = {along:.6g})")
-        return None
+        """Why a delivered phi^alpha cannot be a neighbour's, or None (swarm.plausible): a unit
+        vector in the target plane, from an agent of this run, sent by now."""
+        rate = float(self.scenario.raw["time"]["control_rate"])
+        return (plausible.agent_id(msg.src, self.scenario.n) or plausible.ahead(msg.t, msg.seq, rate, now)
+                or plausible.bearing(msg.phi, self.params.alpha))
 
     def check_target(self, msg: TargetMsg, now: float) -> str | None:
         """Why a delivered target state cannot be the target's, or None: bounded, and sent by now."""
-        for field, vector, bound in (("p", msg.p, POSITION_BOUND), ("vel", msg.v, SPEED_BOUND)):
-            if max(abs(c) for c in vector) > bound:
-                return f"field {field!r}: {list(vector)} is beyond {bound:g} in a component"
-        return _ahead(msg.t, msg.seq, float(self.scenario.raw["target"]["rate"]), now)
+        return plausible.target_state(msg.p, msg.v, msg.t, msg.seq, float(self.scenario.raw["target"]["rate"]), now)
 
     def on_phi(self, msg: PhiMsg, t_recv: float) -> None:
         """A neighbour's phi^alpha arrived (relayed by the world)."""
@@ -197,11 +175,3 @@ class AgentCore:
         return record, law.phi_array
 
 
-def _ahead(t: float, seq: int, rate: float, now: float) -> str | None:
-    """Why a message stamped ``t`` with sequence number ``seq`` (one per period at ``rate`` Hz)
-    cannot have been sent by ``now``, or None."""
-    if t > now + AHEAD:
-        return f"field 't': stamped {t - now:.6g} s ahead of this agent's clock (at most {AHEAD:g})"
-    if seq > (now + AHEAD) * rate + 2:
-        return f"field 'seq': {seq} is ahead of any tick by t = {now:.3f} (at most {AHEAD:g} s ahead)"
-    return None

@@ -93,7 +93,7 @@ def agent_inputs(k: Keys, j: int) -> list[tuple[str, bytes, str]]:
         (k.phi_in(j), phi(src=3 if j != 3 else 2, phi=[1e200, 0.0, 0.0]), "not a unit vector in the target plane"),
         (k.phi_in(j), phi(src=999), "no agent 999 in this run"),
         (k.phi_in(j), phi(src=3 if j != 3 else 2, seq=2**63), "ahead of any tick"),  # would lock out the real one
-        (k.target_in(j), target(seq=2**63, t=1e300), "ahead of this agent's clock"),
+        (k.target_in(j), target(seq=2**63, t=1e300), "ahead of the receiver's clock"),
         (k.target_in(j), target(p=[50.0, 1e308, 50.0]), "beyond"),
         (k.target_in(j), target(p=[math.nan, 0.0, 0.0]), "finite"),
         (k.target_in(j), target(v=0), "schema version"),

@@ -371,11 +371,16 @@ def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
     assert rig.world.dropped == {"loss": 2, "blackout": 1}
 
 
-def test_an_infinite_distance_is_recorded_as_none(rig: Rig) -> None:
+def test_positions_and_stamps_no_run_has_are_refused_before_they_reach_the_relay(rig: Rig) -> None:
+    """A pose at -1e308 m would make every distance from it infinite; a seq of 2**63 would make
+    every genuine tick after it look old. Refused, named, and nothing relayed."""
     rig.pose(1, 0.5, (-1e308, 0.0, 0.0))
     rig.target(0, 0.5, p=(1e308, 0.0, 0.0))
-    [sent] = rig.records("sent")
-    assert sent["dst"][0] == 1 and sent["distance"][0] is None and sent["reason"][0] is None
+    rig.put(rig.keys.tick_out(2), M.encode(M.TickMsg(2, 2**63, 0.5, (0.0, 0.0, 0.0), (0.0, 1.0, 0.0))))
+    reasons = [e["reason"] for e in rig.events("malformed")]
+    assert len(reasons) == 3 and reasons[0].startswith("field 'p'") and reasons[1].startswith("field 'p'")
+    assert reasons[2].startswith("field 'seq'"), reasons
+    assert rig.records("sent") == []
 
 
 def test_a_duplicated_copy_keeps_its_facts_for_both_deliveries(rig: Rig) -> None:

@@ -37,6 +37,7 @@ import numpy as np
 
 from swarm import faults as F
 from swarm import messages as M
+from swarm import plausible
 from swarm.node import Node, node_parser
 from swarm.overload import TickMonitor
 from swarm.scenario import link_fields
@@ -98,6 +99,7 @@ class World:
         self.target_p: tuple[float, float, float] | None = None
         self.until = sc.duration + GRACE
         self.n_agents = sc.n
+        self.rates = (float(sc.raw["time"]["control_rate"]), float(sc.raw["target"]["rate"]))
         self._virtual: VirtualDriver | None = None
         self.deferred: list[dict[str, Any]] | None = None  # records to write later (see write)
 
@@ -166,19 +168,30 @@ class World:
                 continue
             if key == keys.target_out:
                 target = node.accept(key, payload, ("target",))
-                if target is not None:
+                if target is not None and (problem := self.check_target(target, now)) is None:
                     self._relay_target(target, now)
+                elif target is not None:
+                    node.refuse(key, problem)
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
                 continue
-            if msg.src > self.n_agents:  # no such receiver: it would have no delivery key
-                node.refuse(key, f"field 'src': no agent {msg.src} in this run (its agents are 1..{self.n_agents})")
+            if (problem := self.check_agent(msg, now)) is not None:  # (agent 999 would have no delivery key)
+                node.refuse(key, problem)
                 continue
             self.relay.update_pose(msg.src, msg.p, msg.t)
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
                 self._relay_phi(msg, now)
+
+    def check_agent(self, msg: M.TickMsg | M.PoseMsg, now: float) -> str | None:
+        """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).
+        (Its phi^alpha steers no decision here: the agents that receive it check the bearing.)"""
+        return (plausible.agent_id(msg.src, self.n_agents) or plausible.ahead(msg.t, msg.seq, self.rates[0], now)
+                or plausible.bounded("p", msg.p, plausible.POSITION_BOUND))
+
+    def check_target(self, msg: M.TargetMsg, now: float) -> str | None:
+        return plausible.target_state(msg.p, msg.v, msg.t, msg.seq, self.rates[1], now)
 
     def _relay_phi(self, msg: M.TickMsg, now: float, reach: Container[int] | None = None) -> None:
         self.input_lag = now - msg.t

@@ -83,7 +83,9 @@ class VirtualDriver:
         elif key == keys.target_out:
             msg = node.accept(key, payload, ("target",))
             if msg is not None:
-                if msg.seq <= self.target_seen or msg.seq > self.target_last:
+                if (problem := self.world.check_target(msg, self.clock.t + V.TARGET_LOOKAHEAD)) is not None:
+                    node.refuse(key, problem)
+                elif msg.seq <= self.target_seen or msg.seq > self.target_last:
                     node.refuse(key, f"field 'seq': target state {msg.seq} out of order (after {self.target_seen})")
                 else:
                     self.target_seen = msg.seq
@@ -93,6 +95,8 @@ class VirtualDriver:
             for msg in node.accept_batch(key, payload, ("tick", "pose", "ready")):
                 if msg.src != src:
                     node.refuse(key, f"field 'src': expected {src!r} (from the key expression), got {msg.src!r}")
+                elif msg.kind != "ready" and (problem := self.world.check_agent(msg, self.clock.t)) is not None:
+                    node.refuse(key, problem)
                 elif msg.kind == "ready" and msg.src in self.syncing:
                     self.syncing.discard(msg.src)
                 elif msg.src not in self.granted:
