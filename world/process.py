@@ -168,10 +168,12 @@ class World:
                 continue
             if key == keys.target_out:
                 target = node.accept(key, payload, ("target",))
-                if target is not None and (problem := self.check_target(target, now)) is None:
-                    self._relay_target(target, now)
-                elif target is not None:
+                if target is None:
+                    continue
+                if (problem := self.check_target(target, now)) is not None:
                     node.refuse(key, problem)
+                else:
+                    self._relay_target(target, now)
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
