@@ -26,9 +26,12 @@ dropped silently: messages an agent sent after the world stopped (its
 ``stop`` event) or as the run's router died with the launcher, copies delivered while the receiver was stopping or down
 (after, or within ``slack`` of, its last tick before a gap in its log: killed,
 paused or restarted), messages the world heard but the agent never logged
-(killed between publishing and logging), second copies when the scenario or a
-``duplicate`` fault duplicates.  Everything else that does not balance is
-*unexplained*; a run is ``ok`` only when there is none.
+(killed between publishing and logging), the same for the target's states that
+follow the last of its log when that ends without a stop event (the target was
+killed), second copies when the scenario or a ``duplicate`` fault duplicates.
+Everything else that does not balance is *unexplained*; a run is ``ok`` only
+when there is none, and a run in which no agent logged a tick is never ``ok``:
+an empty account is no evidence.
 
 The checker is pure: :func:`check` reads a :class:`RunRecords`, which
 :meth:`RunRecords.from_run` (or :meth:`RunRecords.from_dir`) gathers from a
@@ -58,7 +61,7 @@ import numpy as np
 
 from swarm import worldlog
 from swarm.data import RunData, load_run
-from swarm.logfile import iter_jsonl
+from swarm.logfile import LogFormatError, check_fields, check_kind, is_num, iter_jsonl_lines
 
 __all__ = [
     "EXPLAINED",
@@ -107,6 +110,7 @@ UNEXPLAINED: dict[str, str] = {
     "target_outcome_without_state": "an outcome record for a target state the target never logged",
     "target_conflicting_outcomes": "a target state's copy to one agent has several outcomes",
     "missing_log": "a process's log file is missing: what it recorded cannot be checked",
+    "no_ticks": "no agent logged a tick: the run never ran the law, so there is nothing to check",
 }
 """Kinds of unexplained item: each is an error in some process's accounts."""
 
@@ -123,6 +127,8 @@ EXPLAINED: dict[str, str] = {
     "restarted): lost with the process or by Zenoh",
     "duplicate": "the second copy of a message the link duplicated (network.duplicate > 0 or a duplicate fault)",
     "target_after_world_stop": "a target state published after (or within slack of) the world's stop",
+    "target_after_log_end": "copies of a target state the world heard past the end of the target's log, which has "
+    "no stop event: the target was killed between publishing and logging",
 }
 """Kinds of classified item: what the end of a run (or the link model) explains."""
 
@@ -301,14 +307,71 @@ class RunRecords:
         agents = {}
         for i in range(1, n + 1):
             log = logs / f"agent-{i}.jsonl"
-            agents[i] = [r for r in iter_jsonl(log) if r.get("kind") in ("tick", "wait", "drain", "event")] if log.exists() else []
+            agents[i] = _read(log, ("tick", "wait", "drain", "event")) if log.exists() else []
         world_log, target_log = logs / "world.jsonl", logs / "target.jsonl"
-        world = list(iter_jsonl(world_log)) if world_log.exists() else []
-        target = [r for r in iter_jsonl(target_log) if r.get("kind") in ("state", "event")] if target_log.exists() else []
+        world = _read(world_log, None) if world_log.exists() else []
+        target = _read(target_log, ("state", "event")) if target_log.exists() else []
         duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
         expected = [world_log, target_log, *(logs / f"agent-{i}.jsonl" for i in range(1, n + 1))]
         missing = [f"logs/{p.name}" for p in expected if not p.exists()]
         return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target, missing=missing)
+
+
+# What the checker reads of each record (shapes of swarm.logfile.SHAPES); the world's columnar
+# records are read by swarm.worldlog.per_copy, which reports what does not follow its format.
+_FIELDS: dict[str, dict[str, str]] = {
+    "tick": {"t": "num", "k": "int", "rx": "rx"},
+    "wait": {"t": "num", "k": "int", "rx": "rx"},
+    "drain": {"rx": "rx"},
+    "state": {"t": "num", "seq": "int"},
+}
+_SENT_PER_COPY = {"src": "int", "seq": "int", "t_sent": "num", "t_recv": "num"}  # a sent record without columns
+_OPTIONAL = {"msg": {"delay": "num", "overhead": "num"}, "sent": {"range": "ids"}}  # read where present
+
+
+def _read(log: Path, kinds: tuple[str, ...] | None) -> list[dict[str, Any]]:
+    """The records of ``log`` of the given kinds (None: all), each checked for what the checker
+    reads of it: a record that lacks a field, or has it in another shape, is bad input named by
+    file, line and field (:class:`swarm.logfile.LogFormatError`), not a ``KeyError`` later."""
+    out = []
+    for line, r in iter_jsonl_lines(log):
+        where = f"{log}:{line}"
+        kind = check_kind(where, r)
+        if kinds is not None and kind not in kinds:
+            continue
+        if kind in _FIELDS:
+            check_fields(where, r, _FIELDS[kind])
+        elif kind == "event":
+            _check_event(where, r)
+        elif kind == "msg" or (kind == "sent" and not any(c in r for c in worldlog.COLUMNS)):
+            _check_per_copy(where, r)
+        out.append(r)
+    return out
+
+
+def _check_per_copy(where: str, r: Mapping[str, Any]) -> None:
+    """A record of a world log written per copy (before the columnar format), which the checker reads
+    as it is (a columnar record's problems are the expansion's to report)."""
+    if r["kind"] == "msg":
+        if r.get("outcome") == "delivered":  # any other outcome is reported as a bad outcome
+            check_fields(where, r, {"t_delivered": "num"})
+        if r.get("t_sent") is not None:
+            check_fields(where, r, {"t_sent": "num"})
+    elif r.get("type", "phi") == "phi":
+        check_fields(where, r, _SENT_PER_COPY)
+    check_fields(where, r, {k: v for k, v in _OPTIONAL[r["kind"]].items() if k in r})
+
+
+def _check_event(where: str, r: Mapping[str, Any]) -> None:
+    """An event the checker reads: a stop's time; a fault's parameters that change what balances."""
+    if r.get("event") == "stop":
+        check_fields(where, r, {"t": "num"})
+    fault = r.get("fault")
+    if r.get("event") == "fault_applied" and isinstance(fault, Mapping):
+        name = {"skew": "offset", "duplicate": "p"}.get(str(fault.get("kind")))
+        if name is not None and name in fault and not is_num(fault[name]):
+            raise LogFormatError(f"{where}: fault_applied event ({fault.get('kind')}) has a malformed field "
+                                 f"{name!r}: {str(fault[name])[:60]} (expected a finite number)")
 
 
 def check_run(data: RunData, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
@@ -416,6 +479,10 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     f = _Findings()
     for name in rec.missing:
         f.bad("missing_log", f"{name} is missing", {"log": name})
+    if not any(r.get("kind") == "tick" for log in rec.agents.values() for r in log):
+        # Nothing sent, nothing to balance: an empty account says nothing about the run (an agent
+        # that never ticks, e.g. waiting for a start that does not come, must not pass as balanced).
+        f.bad("no_ticks", f"no agent logged a tick ({rec.n} agents): the run never ran the law", {})
     ids = set(range(1, rec.n + 1))
     world = worldlog.per_copy(rec.world)
     world_stop = _stop_time(world)
@@ -662,9 +729,19 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
             t_delivered += best == "delivered"
             t_dropped += best == "dropped"
             t_in_flight += best == "in_flight"
+    # As a killed agent does, a target killed (its log ends without a stop event) loses the states it
+    # had published but not yet logged: the world heard them, with the seqs that follow its log's last.
+    last_state = max(states, default=-1)
+    unlogged: set[int] = set()
+    if _stop_event(rec.target) is None:
+        while any((j, last_state + len(unlogged) + 1) in target_copies for j in ids):
+            unlogged.add(last_state + len(unlogged) + 1)
     for (j, seq), recs in sorted(target_copies.items()):
         valid = [r for r in recs if r.get("outcome") in _OUTCOMES]
-        if valid:
+        if valid and seq in unlogged:
+            f.fine("target_after_log_end", f"target {seq} -> {j}: {valid[0]['outcome']}; the target's log ends at "
+                   f"state {last_state} without a stop event", valid[0])
+        elif valid:
             f.bad("target_outcome_without_state", f"target {seq} -> {j}: {valid[0]['outcome']}, no such state",
                   valid[0])
 

@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from swarm import worldlog
-from swarm.logfile import LogFormatError, iter_jsonl
-from swarm.rundir import open_existing
+from swarm.logfile import check_fields, check_kind, is_int, iter_jsonl_lines
+from swarm.rundir import RunDir, open_existing
 
 
 @dataclass
@@ -79,20 +79,34 @@ class RunData:
 
 
 def load_run(path: str | Path) -> RunData:
-    """Read a run directory (ideal or emulated)."""
+    """Read a run directory (ideal or emulated).
+
+    A run is read whole or not at all: a log the run should have that is missing, a record
+    without a ``kind``, or a record lacking a field the loader reads (or holding it in another
+    shape) raises ``FileNotFoundError`` or :class:`LogFormatError` naming the file, the line and
+    the field.  Read on regardless, a damaged run would give results that look right and are not.
+    """
     run = open_existing(Path(path))
-    scenario = tomllib.loads((run.path / "scenario.toml").read_text(encoding="utf-8"))
+    scenario_path = run.path / "scenario.toml"
+    if not scenario_path.is_file():
+        raise FileNotFoundError(f"{scenario_path} is missing")
+    try:
+        scenario = tomllib.loads(scenario_path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{scenario_path}: not valid TOML ({exc})") from None
+    _require_logs(run)
     agents = {}
     events: list[dict[str, Any]] = []
     for log in sorted(run.logs.glob("agent-*.jsonl")):
-        ident = int(log.stem.split("-", 1)[1])
-        records = list(iter_jsonl(log))
+        try:
+            ident = int(log.stem.split("-", 1)[1])
+        except ValueError:
+            continue  # not an agent's log (agent-<i>.jsonl)
+        records = _read(log)
         ticks = [r for r in records if r.get("kind") == "tick"]
-        _check_fields(log, "tick", ticks, TICK_FIELDS)
         agents[ident] = _agent_track(ident, ticks)
         events.extend(r for r in records if r.get("kind") == "event")
     target_records = [r for r in _maybe(run.role_log("target")) if r.get("kind") == "state"]
-    _check_fields(run.role_log("target"), "state", target_records, STATE_FIELDS)
     target = TargetTrack(
         t=np.array([r["t"] for r in target_records], dtype=float),
         p=np.array([r["p"] for r in target_records], dtype=float).reshape(-1, 3),
@@ -105,34 +119,49 @@ def load_run(path: str | Path) -> RunData:
     return RunData(run.path, run.manifest, scenario, agents, target, messages, events)
 
 
+def _require_logs(run: RunDir) -> None:
+    """Raise FileNotFoundError naming every log the run should have and has not: each agent's
+    (1..n_agents of the manifest), the target's, and for an emulated run the world's.  Without
+    one, the run would read as one in which that process did nothing (a deleted world log read
+    as "world heard 0")."""
+    n = run.manifest.get("n_agents")
+    if n is not None and not (is_int(n) and n >= 0):
+        raise ValueError(f"{run.path / 'manifest.json'}: n_agents is {n!r}, not a number of agents")
+    expected = [run.agent_log(i) for i in range(1, (n or 0) + 1)] + [run.role_log("target")]
+    if run.manifest.get("kind") == "emulation":
+        expected.append(run.role_log("world"))
+    missing = [str(p) for p in expected if not p.is_file()]
+    if missing:
+        verb = "is" if len(missing) == 1 else "are"
+        raise FileNotFoundError(f"{', '.join(missing)} {verb} missing: the run cannot be read without "
+                                f"{'it' if len(missing) == 1 else 'them'}")
+
+
 def _maybe(path: Path) -> list[dict[str, Any]]:
-    return list(iter_jsonl(path)) if path.exists() else []
+    return _read(path) if path.exists() else []
 
 
-# What the loader reads of each record: "num" a number, "vec" 3 numbers, "list" a list.
-TICK_FIELDS = {"t": "num", "p": "vec", "u": "vec", "u1": "vec", "u2": "vec", "u3": "vec", "phi": "vec",
-               "plane": "num", "radial": "num", "nbrs": "list", "pseudo": "list", "violation": "list",
-               "saturated": "list"}
+# What the loader reads of each record (shapes of swarm.logfile.SHAPES); ``late`` is read when present.
+TICK_FIELDS = {"t": "num", "k": "int", "p": "vec", "u": "vec", "u1": "vec", "u2": "vec", "u3": "vec",
+               "phi": "vec", "plane": "num", "radial": "num", "nbrs": "ids", "pseudo": "nums", "violation": "ids",
+               "saturated": "ids"}
 STATE_FIELDS = {"t": "num", "p": "vec", "v": "vec"}
+_FIELDS = {"tick": TICK_FIELDS, "state": STATE_FIELDS}
 
 
-def _is_num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool)
-
-
-def _check_fields(log: Path, kind: str, recs: list[dict[str, Any]], fields: dict[str, str]) -> None:
-    """Raise LogFormatError naming the log, the record and the field, for the first record that
-    lacks a field the loader reads or has it in the wrong shape (never a KeyError from deep inside)."""
-    for n, r in enumerate(recs, 1):
-        for name, shape in fields.items():
-            x = r.get(name)
-            ok = (_is_num(x) if shape == "num" else isinstance(x, list) and (
-                shape == "list" or (len(x) == 3 and all(_is_num(v) for v in x))))
-            if not ok:
-                what = "has no" if name not in r else "has a malformed"
-                at = f" (t={r['t']:g})" if _is_num(r.get("t")) else ""
-                raise LogFormatError(f"{log}: {kind} record {n}{at} {what} field {name!r}"
-                                     + ("" if name not in r else f": {str(x)[:60]}"))
+def _read(log: Path) -> list[dict[str, Any]]:
+    """A log's records, each with a ``kind`` and, for the kinds the loader reads, the fields it
+    reads (:func:`swarm.logfile.check_fields`: file, line and field named, never a KeyError)."""
+    records = []
+    for line, r in iter_jsonl_lines(log):
+        where = f"{log}:{line}"
+        kind = check_kind(where, r)
+        if kind in _FIELDS:
+            check_fields(where, r, _FIELDS[kind])
+        if kind == "tick" and "late" in r:
+            check_fields(where, r, {"late": "num"})
+        records.append(r)
+    return records
 
 
 def _agent_track(ident: int, recs: list[dict[str, Any]]) -> AgentTrack:
@@ -200,8 +229,10 @@ def _event_row(e: dict[str, Any]) -> dict[str, Any]:
     fault = e.get("fault") if isinstance(e.get("fault"), dict) else None
     skip = {"kind", "t", "source", "event", "id", "fault", "t_wall"}
     if fault is not None:
+        link = fault.get("link")
         scope = (
-            f"link {fault['link'][0]}->{fault['link'][1]}" if fault.get("link")
+            f"link {link[0]}->{link[1]}" if isinstance(link, list) and len(link) == 2
+            else f"link {link}" if link
             else f"agent {fault['agent']}" if fault.get("agent") is not None else "all"
         )
         params = {k: v for k, v in fault.items() if k not in ("kind", "agent", "link", "id")}

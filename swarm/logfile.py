@@ -12,7 +12,7 @@ import json
 import logging
 import math
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
@@ -119,6 +119,76 @@ def iter_jsonl_lines(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
         if not isinstance(record, dict):
             raise LogFormatError(f"{path}:{number}: expected a JSON object, got {type(record).__name__}")
         yield number, record
+
+
+# -- what a reader needs of a record ----------------------------------------------------------
+
+
+def is_num(x: Any) -> bool:
+    """A finite JSON number (not a bool)."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def is_int(x: Any) -> bool:
+    """A JSON integer (not a bool)."""
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_vec(x: Any) -> bool:
+    return isinstance(x, list) and len(x) == 3 and all(is_num(v) for v in x)
+
+
+def _is_ids(x: Any) -> bool:
+    return isinstance(x, list) and all(is_int(v) for v in x)
+
+
+def _is_rx(x: Any) -> bool:
+    return isinstance(x, list) and all(
+        isinstance(c, list) and len(c) == 4 and is_int(c[0]) and is_int(c[1]) and is_num(c[2]) and is_num(c[3])
+        for c in x
+    )
+
+
+def _is_nums(x: Any) -> bool:
+    return isinstance(x, list) and all(is_num(v) for v in x)
+
+
+SHAPES: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "num": (is_num, "a finite number"),
+    "int": (is_int, "an integer"),
+    "vec": (_is_vec, "3 finite numbers"),
+    "nums": (_is_nums, "a list of numbers"),
+    "ids": (_is_ids, "a list of agent ids"),
+    "rx": (_is_rx, "a list of [src, seq, t_sent, t_recv]"),
+}
+"""The shapes a field can be required to have, by name: (test, what it is, for the message)."""
+
+
+def check_fields(where: str, record: Mapping[str, Any], fields: Mapping[str, str]) -> None:
+    """Raise :class:`LogFormatError` for the first of ``fields`` (name -> a shape of :data:`SHAPES`)
+    that ``record`` lacks or has in another shape.
+
+    Every reader of the logs checks what it reads this way, so that a damaged record gives one
+    line naming the file and line (``where``, e.g. ``logs/agent-1.jsonl:204``), the record and the
+    field, instead of a ``KeyError`` from deep inside the reader.
+    """
+    for name, shape in fields.items():
+        test, what = SHAPES[shape]
+        if not test(record.get(name)):
+            kind = record.get("kind")
+            k = f" (k={record['k']})" if is_int(record.get("k")) else ""
+            problem = "has no field" if name not in record else "has a malformed field"
+            value = "" if name not in record else f": {str(record[name])[:60]} (expected {what})"
+            raise LogFormatError(f"{where}: {kind} record{k} {problem} {name!r}{value}")
+
+
+def check_kind(where: str, record: Mapping[str, Any]) -> str:
+    """A record's ``kind`` (every record of every log has one), or :class:`LogFormatError` naming it."""
+    kind = record.get("kind")
+    if not isinstance(kind, str):
+        problem = "has no field 'kind'" if "kind" not in record else f"has a malformed field 'kind': {str(kind)[:60]}"
+        raise LogFormatError(f"{where}: record {problem}")
+    return kind
 
 
 def finite(values: Any) -> list[float]:

@@ -48,7 +48,6 @@ continuous-mode simulation (RK4 between its samples) is refused.
 from __future__ import annotations
 
 import bisect
-import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -59,7 +58,7 @@ import numpy as np
 from swarm import law as L
 from swarm import scenario as scenario_mod
 from swarm.expr import ExpressionError, VectorExpression
-from swarm.logfile import LogFormatError, iter_jsonl_lines
+from swarm.logfile import LogFormatError, check_fields, iter_jsonl_lines
 from swarm.motion import TargetMotion
 from swarm.rundir import open_existing
 from swarm.scenario import Scenario
@@ -121,36 +120,6 @@ class ReplayResult:
 # -- checking the records --------------------------------------------------------------------
 
 
-def _is_num(x: Any) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-
-
-def _is_int(x: Any) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
-def _is_vec(x: Any) -> bool:
-    return isinstance(x, list) and len(x) == 3 and all(_is_num(v) for v in x)
-
-
-def _is_ids(x: Any) -> bool:
-    return isinstance(x, list) and all(_is_int(v) for v in x)
-
-
-def _is_rx(x: Any) -> bool:
-    return isinstance(x, list) and all(
-        isinstance(c, list) and len(c) == 4 and _is_int(c[0]) and _is_int(c[1]) and _is_num(c[2]) and _is_num(c[3])
-        for c in x
-    )
-
-
-_SHAPES: dict[str, tuple[Callable[[Any], bool], str]] = {
-    "num": (_is_num, "a finite number"),
-    "int": (_is_int, "an integer"),
-    "vec": (_is_vec, "3 finite numbers"),
-    "ids": (_is_ids, "a list of agent ids"),
-    "rx": (_is_rx, "a list of [src, seq, t_sent, t_recv]"),
-}
 _TICK = {"t": "num", "k": "int", "p": "vec", "u": "vec", "phi": "vec", "nbrs": "ids"}
 _FIELDS = {
     ("emulation", "tick"): {**_TICK, "rx": "rx", "target_seq": "int"},
@@ -162,14 +131,7 @@ _FIELDS = {
 
 def _check(log: Log, index: int, record: Mapping[str, Any], fields: Mapping[str, str]) -> None:
     """Raise LogFormatError naming the file, line and field of the first field missing or malformed."""
-    for name, shape in fields.items():
-        test, what = _SHAPES[shape]
-        if not test(record.get(name)):
-            kind = record.get("kind")
-            k = f" (k={record['k']})" if _is_int(record.get("k")) else ""
-            problem = "has no field" if name not in record else "has a malformed field"
-            value = "" if name not in record else f": {str(record[name])[:60]} (expected {what})"
-            raise LogFormatError(f"{log.where(index)}: {kind} record{k} {problem} {name!r}{value}")
+    check_fields(log.where(index), record, fields)
 
 
 def _check_event(log: Log, index: int, record: Mapping[str, Any]) -> VectorExpression | None:

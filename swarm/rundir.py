@@ -70,10 +70,21 @@ class RunDir:
         return self.logs / f"{role}.jsonl"
 
     def save_manifest(self) -> None:
-        # Write then rename: a reader never sees a half-written manifest.
-        tmp = self.path / "manifest.json.tmp"
-        tmp.write_text(json.dumps(self.manifest, indent=2) + "\n", encoding="utf-8")
-        os.replace(tmp, self.path / "manifest.json")
+        """Write the manifest, then rename it into place: a reader never sees a half-written one.
+
+        Each write has a temporary file of its own, so two writers at once (threads of the
+        launcher, or a later command marking the run) each replace the manifest whole; with one
+        shared name, one would rename the other's file away and fail on a missing
+        ``manifest.json.tmp``.
+        """
+        tmp = self.path / f"manifest.json.{secrets.token_hex(6)}.tmp"
+        try:
+            with tmp.open("x", encoding="utf-8") as f:
+                f.write(json.dumps(self.manifest, indent=2) + "\n")
+            os.replace(tmp, self.path / "manifest.json")
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
 
     def update(self, **fields: Any) -> None:
         self.manifest.update(fields)
@@ -81,14 +92,19 @@ class RunDir:
 
 
 def create(scenario: Scenario, *, kind: str, mode: str, out: Path | None = None, base: Path = DEFAULT_BASE) -> RunDir:
-    """Make a new run directory (``out`` exactly, or a fresh one under ``base``)."""
+    """Make a new run directory (``out`` exactly, or a fresh one under ``base``).
+
+    The claim is one atomic step, making ``logs/`` (``mkdir`` fails if it exists): of runs started
+    with the same ``out`` at once, exactly one gets the directory and the others raise
+    ``FileExistsError`` before writing anything in it.  The look before it only words the error
+    for a directory that was there already; an empty one (made beforehand, a mount point) is used.
+    """
     run_id = new_run_id(scenario.name or "run") if out is None else out.name
     path = out if out is not None else base / run_id
     if path.exists() and any(path.iterdir()):
         raise FileExistsError(f"run directory {path} already exists and is not empty")
     path.mkdir(parents=True, exist_ok=True)
     try:
-        # The claim: of two runs started with the same --out at once, exactly one makes logs/.
         (path / "logs").mkdir()
     except FileExistsError:
         raise FileExistsError(f"run directory {path} was just taken by another run") from None

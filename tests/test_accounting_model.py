@@ -1118,8 +1118,12 @@ def test_a_failed_report_names_each_unexplained_kind_with_examples() -> None:
 
 
 def test_an_empty_run_reports_nan_not_a_crash() -> None:
+    """Nothing to balance is no evidence: the run fails with no_ticks, and the statistics are NaN, not a crash."""
     report = check(RunRecords(n=2, agents={1: [], 2: []}))
-    assert report.ok and report.world_stop is None and report.links == {}
+    assert not report.ok and list(report.unexplained) == ["no_ticks"]
+    assert [x.text for x in report.unexplained["no_ticks"]] == [
+        "no agent logged a tick (2 agents): the run never ran the law"]
+    assert report.world_stop is None and report.links == {}
     assert report.delivery.ratio is None and report.counts.dropped_total == 0
     lines = format_report(report).splitlines()
     assert lines[2] == ("copies in range 0, out of range 0: delivered 0 (+0 duplicates), dropped 0, in flight 0; "
@@ -1172,31 +1176,39 @@ def test_the_number_of_agents_comes_from_the_manifest_or_the_logs(tmp_path: Path
     path = write_run(rec, tmp_path / "run", n_agents=0)
     assert RunRecords.from_dir(path).n == rec.n  # no n_agents: the highest agent id logged
     path4 = write_run(rec, tmp_path / "run4", n_agents=4)
+    (path4 / "logs" / "agent-4.jsonl").touch()  # its writer opened the log, then it died
     gathered = RunRecords.from_dir(path4)
     assert gathered.n == 4 and gathered.agents[4] == []  # an agent that never logged
 
 
 def test_a_run_directory_with_missing_logs_gathers_what_there_is(tmp_path: Path) -> None:
     """A run killed before its processes logged anything: nothing to balance, and the check names
-    the logs that are missing rather than calling an empty run balanced."""
+    the logs that are missing rather than calling an empty run balanced.  (The loader refuses such a
+    run, naming them: swarm check exits 2; the records gathered from a loaded run name them too.)"""
     path = write_run(RunRecords(n=0), tmp_path / "run", n_agents=0)
+    data = load_run(path)
     for log in (path / "logs").glob("*.jsonl"):
         log.unlink()
-    gathered = RunRecords.from_dir(path)
+    with pytest.raises(FileNotFoundError, match=r"target\.jsonl, .*world\.jsonl are missing"):
+        load_run(path)
+    gathered = RunRecords.from_run(data)
     assert (gathered.n, gathered.agents, gathered.world, gathered.target) == (0, {}, [], [])
     assert gathered.missing == ["logs/world.jsonl", "logs/target.jsonl"]
-    report = check_run(load_run(path), slack=0.25)
+    report = check(gathered, slack=0.25)
     assert not report.ok and report.slack == 0.25 and report.counts.sent == 0
     assert [x.text for x in report.unexplained["missing_log"]] == [
         "logs/world.jsonl is missing", "logs/target.jsonl is missing"]
-    assert list(report.unexplained) == ["missing_log"]
+    assert list(report.unexplained) == ["missing_log", "no_ticks"]
 
 
 def test_a_missing_agent_log_is_named(tmp_path: Path) -> None:
     rec, _ = simulate(plan_for("world_early", world_lag=0.03))
     path = write_run(rec, tmp_path / "run")
+    data = load_run(path)
     (path / "logs" / "agent-2.jsonl").unlink()
-    report = check_run(load_run(path))
+    with pytest.raises(FileNotFoundError, match=r"agent-2\.jsonl is missing"):
+        load_run(path)
+    report = check_run(data)
     assert [x.text for x in report.unexplained["missing_log"]] == ["logs/agent-2.jsonl is missing"]
 
 
@@ -1540,9 +1552,10 @@ def test_a_copy_delivered_before_its_sender_stamped_it_is_acausal_by_how_much() 
 def test_a_missing_log_is_reported_with_its_name_as_the_record(tmp_path: Path) -> None:
     rec, _ = simulate(plan_for("world_early", world_lag=0.03))
     path = write_run(rec, tmp_path / "run")
+    data = load_run(path)
     (path / "logs" / "agent-1.jsonl").unlink()
     (path / "logs" / "world.jsonl").unlink()
-    report = check_run(load_run(path))
+    report = check_run(data)
     findings = report.unexplained["missing_log"]
     assert [(x.kind, x.text, x.record) for x in findings] == [
         ("missing_log", "logs/world.jsonl is missing", {"log": "logs/world.jsonl"}),

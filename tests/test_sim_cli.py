@@ -214,8 +214,9 @@ def test_of_runs_started_at_once_with_the_same_out_exactly_one_gets_it(
 
 
 @pytest.mark.parametrize(("bad", "says"), [
-    ('{"kind":"tick","t":1.0}', "tick record 152 (t=1) has no field 'p'"),
-    ('{"kind":"tick","t":1.0,"p":[0,0],"u":[0,0,0]}', "tick record 152 (t=1) has a malformed field 'p': [0, 0]"),
+    ('{"kind":"tick","t":1.0}', ":152: tick record has no field 'k'"),
+    ('{"kind":"tick","t":1.0,"k":150,"p":[0,0],"u":[0,0,0]}',
+     ":152: tick record (k=150) has a malformed field 'p': [0, 0] (expected 3 finite numbers)"),
 ])
 def test_a_log_record_missing_a_field_is_named_not_a_traceback(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], bad: str, says: str
@@ -227,4 +228,4 @@ def test_a_log_record_missing_a_field_is_named_not_a_traceback(
     capsys.readouterr()
     for command in (["analyze", str(out)], ["export", "--csv", str(tmp_path / "csv"), str(out)]):
         assert cli.main(command) == 2
-        assert capsys.readouterr().err == f"swarm {command[0]}: error: {out}/logs/agent-2.jsonl: {says}\n"
+        assert capsys.readouterr().err == f"swarm {command[0]}: error: {out}/logs/agent-2.jsonl{says}\n"
