@@ -324,21 +324,19 @@ class Node:
 
     def _shut_down(self) -> None:
         """Inputs first, then outputs: a callback still running on a Zenoh thread
-        (a loaded world can be behind) must never find its publisher undeclared."""
+        (a loaded world can be behind) must never find its publisher undeclared. The stop
+        event is on disk before the token goes: a launcher that knows this process only by its
+        token (``--external``) reads the log when it goes."""
         self.stop(self.stop_reason or "finished")
         self.closing.set()
         inputs = [e for e in self._undeclare if not isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
         outputs = [e for e in self._undeclare if isinstance(e, (zenoh.Publisher, zenoh.LivelinessToken))]
-        for entity in [*reversed(inputs), *reversed(outputs)]:
-            for _ in range(50):
-                try:
-                    entity.undeclare()
-                    break
-                except zenoh.ZError:
-                    break
-                except RuntimeError:  # "Already borrowed": its callback is still running on a Zenoh thread
-                    time.sleep(0.01)
+        for entity in reversed(inputs):
+            _undeclare(entity)
         self.event("stop", reason=self.stop_reason, malformed=dict(self.malformed), cpu=time.process_time())
+        self.flush()
+        for entity in reversed(outputs):
+            _undeclare(entity)
 
     def _wait_start(self) -> bool:
         deadline = time.monotonic() + START_TIMEOUT
@@ -436,3 +434,14 @@ class Node:
             ticks = max(1, math.ceil(behind / dt - 1e-9)) if behind > dt else 1
             k += ticks
             t_next += dt * ticks
+
+
+def _undeclare(entity: Any) -> None:
+    for _ in range(50):
+        try:
+            entity.undeclare()
+            return
+        except zenoh.ZError:
+            return
+        except RuntimeError:  # "Already borrowed": its callback is still running on a Zenoh thread
+            time.sleep(0.01)
