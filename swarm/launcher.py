@@ -203,6 +203,7 @@ class Launcher:
         self.alive: set[str] = set()
         self.stop_requested = ""
         self.events = JsonlWriter(run.role_log("launcher"))
+        self.write_failed = ""  # why the launcher's log could not be written, once it could not
         self.live = LiveStatus(scenario)
         self._lock = threading.Lock()
         self.fault_requests: queue.SimpleQueue[zenoh.Query] = queue.SimpleQueue()
@@ -470,14 +471,21 @@ class Launcher:
             if found:
                 status = "failed: " + "; ".join(found)
                 print(f"swarm run: {status}", file=sys.stderr)
-        self.run_dir.update(
-            status=status if not died else f"{status}; failed: {', '.join(died)}",
-            finished=time.time(),
-            processes=[c.manifest_entry() for c in self.children],
-        )
-        self._record_load()
+        if self.write_failed and not status.startswith("failed"):
+            status = f"failed: {self.write_failed}"
+        try:
+            self.run_dir.update(
+                status=status if not died else f"{status}; failed: {', '.join(died)}",
+                finished=time.time(),
+                processes=[c.manifest_entry() for c in self.children],
+            )
+            self._record_load()
+        except OSError as exc:  # (disk full: the next command marks the run crashed)
+            status = f"failed: cannot write {self.run_dir.path / 'manifest.json'}: {exc.strerror or exc}"
+            print(f"swarm run: {status}", file=sys.stderr)
         self._event("finish", status=status, failed=died)
-        self.events.close()
+        with contextlib.suppress(OSError):
+            self.events.close()
         for sub in getattr(self, "_subs", []):
             _quietly(sub.undeclare)
         for entity in (getattr(self, "token", None), getattr(self, "control", None)):
@@ -544,8 +552,15 @@ class Launcher:
 
     def _event(self, what: str, **fields: Any) -> None:
         t = self.sim_now() if self.clock is not None else None
-        self.events.write({"kind": "event", "t": t, "t_wall": time.time(), "source": "launcher", "event": what, **fields})
-        self.events.flush()
+        if self.write_failed:
+            return
+        try:
+            self.events.write({"kind": "event", "t": t, "t_wall": time.time(), "source": "launcher", "event": what,
+                               **fields})
+            self.events.flush()
+        except OSError as exc:  # (disk full, permissions): the run fails, saying so, and goes on to its end
+            self.write_failed = f"cannot write {self.events.path}: {exc.strerror or exc}"
+            print(f"swarm run: {self.write_failed}", file=sys.stderr)
 
     def _print_status(self, t: float, final: bool = False) -> None:
         with self._lock:

@@ -63,9 +63,19 @@ class JsonlWriter:
         self._file.flush()
 
     def close(self) -> None:
-        if not self._file.closed:
+        """Flush and close; if the flush fails (disk full) the file is closed all the same, and
+        the error raised."""
+        if self._file.closed:
+            return
+        try:
             self._file.flush()
-            self._file.close()
+        finally:
+            try:
+                self._file.close()
+            except OSError:  # (its buffer could not be written out: close the file under it)
+                raw = getattr(self._file, "raw", None)
+                if raw is not None:
+                    raw.close()
 
     def __enter__(self) -> JsonlWriter:
         return self

@@ -43,6 +43,7 @@ from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
 from swarm.faults import FaultError
 from swarm.logfile import JsonlWriter
+from swarm.procs import EXIT_LOG_FAILED, EXIT_NO_START
 from swarm.rundir import RunDir, open_existing
 from swarm.scenario import Scenario, load
 from swarm.transport import Keys, TransportError, TransportOptions, add_transport_args, open_session
@@ -106,6 +107,7 @@ class Node:
         self.told_to_stop = threading.Event()  # the launcher said stop, or is gone, or a signal came
         self.stop_reason = ""
         self.clock: SimClock | VirtualClock | None = None
+        self.log_failed: str | None = None  # why the log could not be written, once it could not
         self.wall_time: Callable[[], float] = time.time  # (a start's epoch is checked against it)
         # time.clock = "virtual": the clock moves only on the world's grants (swarm.virtual)
         self.virtual = self.scenario.raw["time"]["clock"] == "virtual"
@@ -123,14 +125,27 @@ class Node:
     # -- logging -----------------------------------------------------------
     def write(self, record: dict[str, Any]) -> None:
         with self._write_lock:
-            if not self._writer.closed:  # a late Zenoh callback after the log was closed
-                self._writer.write(record)
+            if not self._writer.closed and self.log_failed is None:  # (a late Zenoh callback after the close)
+                try:
+                    self._writer.write(record)
+                except OSError as exc:
+                    self._log_failure(exc)
 
     def flush(self) -> None:
         """Write out what the log holds (before a point where the process may be killed)."""
         with self._write_lock:
-            if not self._writer.closed:
-                self._writer.flush()
+            if not self._writer.closed and self.log_failed is None:
+                try:
+                    self._writer.flush()
+                except OSError as exc:
+                    self._log_failure(exc)
+
+    def _log_failure(self, exc: OSError) -> None:
+        """The log cannot be written (disk full, permissions): a run without its records has no
+        result, so this process stops and exits EXIT_LOG_FAILED, saying why on stderr."""
+        self.log_failed = f"cannot write its log {self._writer.path}: {exc.strerror or exc}"
+        log.error("%s: %s: stopping", self.name, self.log_failed)
+        self.stop(self.log_failed)
 
     def event(self, name: str, **fields: Any) -> None:
         # Events are on the run's clock, so that every process's events sort together: a
@@ -310,7 +325,7 @@ class Node:
                 setup()
                 self._undeclare.append(session.liveliness().declare_token(self.keys.alive(self.role, self.ident)))
                 if not self._wait_start():
-                    status = 0 if self.stopping.is_set() else 3
+                    status = 0 if self.stopping.is_set() else EXIT_NO_START
                 else:
                     # CPU seconds of the whole process (Zenoh's threads too), for the overload check and benchmarks.
                     self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid(),
@@ -319,8 +334,12 @@ class Node:
                 self._shut_down()
         finally:
             with self._write_lock:
-                self._writer.close()
-        return status
+                try:
+                    self._writer.close()
+                except OSError as exc:
+                    if self.log_failed is None:
+                        self._log_failure(exc)
+        return EXIT_LOG_FAILED if self.log_failed is not None else status
 
     def _shut_down(self) -> None:
         """Inputs first, then outputs: a callback still running on a Zenoh thread

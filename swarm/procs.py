@@ -18,8 +18,13 @@ from typing import IO, Any
 import psutil
 
 
+EXIT_NO_START = 3  # an emulator process (swarm.node) that never got a start message
+EXIT_LOG_FAILED = 4  # one that could not write its log (disk full, permissions)
+EXIT_MEANINGS = {EXIT_NO_START: "no start message came", EXIT_LOG_FAILED: "could not write its log"}
+
+
 def describe_status(returncode: int | None) -> str:
-    """'exit 0', 'exit 3', 'killed by SIGKILL', or 'running'."""
+    """'exit 0', 'exit 4 (could not write its log)', 'killed by SIGKILL', or 'running'."""
     if returncode is None:
         return "running"
     if returncode < 0:
@@ -27,7 +32,8 @@ def describe_status(returncode: int | None) -> str:
             return f"killed by {signal.Signals(-returncode).name}"
         except ValueError:
             return f"killed by signal {-returncode}"
-    return f"exit {returncode}"
+    meaning = EXIT_MEANINGS.get(returncode)
+    return f"exit {returncode}" + (f" ({meaning})" if meaning else "")
 
 
 @dataclass

@@ -27,6 +27,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import psutil
+
 from swarm.scenario import Scenario
 
 DEFAULT_BASE = Path("runs")
@@ -120,6 +122,8 @@ def create(scenario: Scenario, *, kind: str, mode: str, out: Path | None = None,
             "created": time.time(),
             "command": sys.argv,
             "host": platform.node(),
+            # Who is writing this run: a later command that finds it gone marks the run crashed.
+            "owner": {"pid": os.getpid(), "started": psutil.Process().create_time()},
             "versions": versions(),
             "status": "running",
         },
@@ -137,4 +141,32 @@ def open_existing(path: Path) -> RunDir:
         manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{manifest_path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-    return RunDir(path, manifest)
+    if not isinstance(manifest, dict):
+        raise ValueError(f"{manifest_path}: not a JSON object")
+    run = RunDir(path, manifest)
+    if manifest.get("status") == "running" and _owner_gone(manifest):
+        owner = manifest["owner"]["pid"]
+        manifest.update(status=f"crashed: the process that ran it (pid {owner}) ended without finishing it")
+        try:
+            run.save_manifest()
+        except OSError:  # (a read-only copy: the status is still reported, just not saved)
+            pass
+    return run
+
+
+def _owner_gone(manifest: dict[str, Any]) -> bool:
+    """True if the run's owner ran on this host and is no longer running (a reused pid is another
+    process: its start time differs)."""
+    owner = manifest.get("owner")
+    if manifest.get("host") != platform.node() or not isinstance(owner, dict):
+        return False
+    pid, started = owner.get("pid"), owner.get("started")
+    if not isinstance(pid, int) or not isinstance(started, (int, float)):
+        return False
+    try:
+        proc = psutil.Process(pid)
+        return proc.status() == psutil.STATUS_ZOMBIE or abs(proc.create_time() - started) > 1.0
+    except psutil.NoSuchProcess:
+        return True
+    except psutil.AccessDenied:
+        return False

@@ -314,3 +314,72 @@ def test_the_manifest_written_from_several_threads_at_once_is_always_whole(tmp_p
     assert errors == []
     assert rundir.open_existing(run.path).manifest["status"] == "running"
     assert sorted(p.name for p in run.path.iterdir()) == ["logs", "manifest.json", "scenario.toml"]
+
+
+def test_a_run_whose_launcher_was_killed_is_marked_crashed_by_the_next_command(
+    tmp_path: Path, processes: ProcessSpawner, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "run"
+    launcher = processes([sys.executable, "-m", "swarm", "run", "quick", "--out", str(out), "--quiet",
+                          "--set", "time.duration=30", "--set", "time.scale=1"], name="swarm-run")
+    wait_for(lambda: (out / "logs" / "agent-1.jsonl").exists()
+             and '"kind":"tick"' in (out / "logs" / "agent-1.jsonl").read_text(), 30, what="ticking",
+             watch=[launcher])
+    launcher.send_signal(signal.SIGKILL)
+    launcher.wait(10)
+    assert json.loads((out / "manifest.json").read_text())["status"] == "running"  # as it left it
+    assert cli.main(["fault", str(out), "list"]) == 2
+    err = capsys.readouterr().err
+    assert "is not running (status: crashed: the process that ran it" in err, err
+    assert json.loads((out / "manifest.json").read_text())["status"].startswith("crashed:")
+
+
+def _mount_tmpfs(path: Path, size: str) -> str | None:
+    """Mount a small tmpfs at ``path``; why not, or None."""
+    import subprocess
+
+    path.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)],
+                          capture_output=True, text=True)
+    return None if done.returncode == 0 else (done.stderr.strip() or "mount failed")
+
+
+def test_a_full_disk_fails_the_run_saying_so(tmp_path: Path, processes: ProcessSpawner) -> None:
+    """The logs fill a 300 KB file system within seconds: every process stops, exits 4 (could not
+    write its log), and the launcher exits 1 naming it; no traceback anywhere."""
+    import subprocess
+
+    disk = tmp_path / "disk"
+    why = _mount_tmpfs(disk, "300k")
+    if why is not None:
+        pytest.skip(f"cannot mount a small file system here: {why}")
+    try:
+        launcher = processes([sys.executable, "-m", "swarm", "run", "quick", "--out", str(disk / "run"), "--quiet",
+                              "--set", "time.duration=20", "--set", "time.scale=1"], name="swarm-run")
+        assert launcher.wait(60) == 1, launcher.output()
+        err = launcher.stderr()
+        assert "exit 4 (could not write its log)" in err, err
+        assert "Traceback" not in err + launcher.stdout()
+    finally:
+        processes.stop_all()
+        subprocess.run(["umount", str(disk)], capture_output=True)
+
+
+def test_a_process_that_cannot_write_its_log_stops_and_says_why(tmp_path: Path) -> None:
+    from swarm.node import Node
+    from swarm.procs import EXIT_LOG_FAILED
+    from swarm.transport import TransportOptions
+
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    run = rundir.create(load("quick"), kind="emulation", mode="test", out=tmp_path / "run")
+    (run.logs / "world.jsonl").symlink_to("/dev/full")  # every write: ENOSPC
+    node = Node("world", "world", run.path, TransportOptions())
+    for k in range(5):
+        node.write({"kind": "event", "t": 0.0, "k": k})
+    node.flush()
+    assert node.stopping.is_set() and node.log_failed is not None
+    assert node.stop_reason.startswith("cannot write its log") and "No space left" in node.stop_reason
+    assert EXIT_LOG_FAILED == 4
+    with pytest.raises(OSError):  # (what serve() turns into the exit status)
+        node._writer.close()
