@@ -44,7 +44,9 @@ within the largest offset it was given.
 
 The delivery ratio and the latency it reports are those of ``swarm
 analyze``: one definition, :func:`swarm.worldlog.delivery`, over the same
-phi copies.
+phi copies.  So are the messages each process refused, per reason
+(:mod:`swarm.refusals`, from the processes' stop events): reported, never a
+failure, since a hostile sender is not the run's fault.
 """
 
 from __future__ import annotations
@@ -59,7 +61,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import worldlog
+from swarm import refusals, worldlog
 from swarm.data import RunData, load_run
 from swarm.logfile import LogFormatError, check_fields, check_kind, is_num, iter_jsonl_lines
 
@@ -242,6 +244,7 @@ class AccountingReport:
     overhead: Stats  # how late the world published a copy beyond its due time
     world_stop: float | None
     slack: float
+    refused: refusals.Refusals  # the messages each process refused (swarm.refusals): never a failure
 
     @property
     def ok(self) -> bool:
@@ -771,6 +774,8 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
         overhead=Stats.of(overheads),
         world_stop=world_stop,
         slack=slack,
+        refused=refusals.count({"world": rec.world, "target": rec.target,
+                                **{f"agent-{i}": rec.agents.get(i, []) for i in sorted(ids)}}),
     )
 
 
@@ -788,6 +793,7 @@ def format_report(report: AccountingReport, *, examples: int = 3) -> str:
         + f", in flight {c.in_flight}; delivery ratio {_ratio(report.delivery.ratio)}; received {c.received}",
         f"target states {c.target_states}: delivered {c.target_delivered}, dropped {c.target_dropped},"
         f" in flight {c.target_in_flight}",
+        f"refused by the processes: {report.refused.text()}",
         f"latency (world) {report.latency.text()}",
         f"latency (rx)    {report.rx_latency.text()}",
         f"link delay      {report.delay.text()}",

@@ -60,7 +60,7 @@ class RunData:
     agents: dict[int, AgentTrack]
     target: TargetTrack
     messages: list[dict[str, Any]]  # the world's log per copy (swarm.worldlog.per_copy): its msg records
-    events: list[dict[str, Any]]
+    events: list[dict[str, Any]]  # every process's events (agents, world, target, launcher), sorted by t
 
     @property
     def ids(self) -> list[int]:
@@ -106,7 +106,8 @@ def load_run(path: str | Path) -> RunData:
         ticks = [r for r in records if r.get("kind") == "tick"]
         agents[ident] = _agent_track(ident, ticks)
         events.extend(r for r in records if r.get("kind") == "event")
-    target_records = [r for r in _maybe(run.role_log("target")) if r.get("kind") == "state"]
+    target_log = _maybe(run.role_log("target"))
+    target_records = [r for r in target_log if r.get("kind") == "state"]
     target = TargetTrack(
         t=np.array([r["t"] for r in target_records], dtype=float),
         p=np.array([r["p"] for r in target_records], dtype=float).reshape(-1, 3),
@@ -114,7 +115,8 @@ def load_run(path: str | Path) -> RunData:
     )
     world = _maybe(run.role_log("world"))
     messages = [r for r in worldlog.per_copy(world) if r.get("kind") == "msg"]
-    events.extend(r for log in (_maybe(run.role_log("launcher")), world) for r in log if r.get("kind") == "event")
+    for role_records in (_maybe(run.role_log("launcher")), world, target_log):
+        events.extend(r for r in role_records if r.get("kind") == "event")
     events.sort(key=lambda e: e["t"] if isinstance(e.get("t"), (int, float)) else -1.0)
     return RunData(run.path, run.manifest, scenario, agents, target, messages, events)
 

@@ -23,7 +23,7 @@ from typing import Any
 import pytest
 from worldlog_writer import Fate, Message, delivered, dropped, entries, in_flight, phi, target, write
 
-from swarm import rundir
+from swarm import refusals, rundir
 from swarm.accounting import EXPLAINED, UNEXPLAINED, RunRecords, check, check_run, format_report
 from swarm.data import load_run
 from swarm.scenario import load
@@ -620,6 +620,84 @@ def test_every_kind_is_documented() -> None:
     assert all(text and not text.endswith(".") for text in (*UNEXPLAINED.values(), *EXPLAINED.values()))
 
 
+# -- what the processes refused: shown, never a failure ----------------------------
+
+
+def malformed(source: str, reason: str, t: float = 0.2) -> Rec:
+    return {"kind": "event", "t": t, "source": source, "event": "malformed", "key": "k", "reason": reason}
+
+
+def refusing() -> Run:
+    """The balanced run, with stop events as the processes write them: the world refused 3 forged
+    sources and agent 2 nine bad bearings, of which it logged only the first two in full."""
+    run = balanced()
+    for i, log in run.agents.items():
+        log[-1].update(source=f"agent-{i}", malformed={})
+    run.agents[2][-1]["malformed"] = {"field 'phi'": 9}
+    run.agents[2][1:1] = [malformed("agent-2", "field 'phi': not a unit vector in the target plane")] * 2
+    t, world_stop = run.events[-1]
+    run.events[-1] = (t, {**world_stop, "source": "world", "malformed": {"field 'src'": 3}})
+    run.events.insert(1, (0.1, malformed("world", "field 'src': no agent 999 in this run", 0.1)))
+    run.target.append({"kind": "event", "t": 1.6, "source": "target", "event": "stop", "reason": "duration reached",
+                       "malformed": {}})
+    return run
+
+
+def test_what_each_process_refused_is_counted_from_its_stop_event_and_does_not_fail_the_run() -> None:
+    report = check(refusing().records())
+    assert report.ok, format_report(report)
+    r = report.refused
+    assert r.by_process == {"world": {"field 'src'": 3}, "target": {}, "agent-1": {}, "agent-2": {"field 'phi'": 9},
+                            "agent-3": {}}
+    assert (r.total, r.by_reason, r.exact) == (12, {"field 'phi'": 9, "field 'src'": 3}, True)
+    lines = format_report(report).splitlines()
+    assert "refused by the processes: 12 (world: field 'src' 3; agent-2: field 'phi' 9)" in lines
+    run = balanced()  # nothing refused, every stop event with its (empty) counts
+    for log in run.agents.values():
+        log[-1]["malformed"] = {}
+    t, world_stop = run.events[-1]
+    run.events[-1] = (t, {**world_stop, "malformed": {}})
+    run.target.append({"kind": "event", "t": 1.6, "event": "stop", "reason": "duration reached", "malformed": {}})
+    assert "refused by the processes: none" in format_report(check(run.records())).splitlines()
+
+
+def test_a_killed_process_counts_the_refusals_it_logged_and_says_that_is_a_lower_bound() -> None:
+    run = refusing()
+    del run.agents[2][-1]  # agent 2 killed: no stop event, two of its refusals logged
+    run.agents[3].insert(1, malformed("agent-3", "field 'seq': 9223372036854775808 is ahead of any tick"))
+    del run.agents[3][-1]
+    report = check(run.records())
+    assert report.ok, format_report(report)
+    assert report.refused.by_process["agent-2"] == {"field 'phi'": 2}
+    assert report.refused.lower_bound == {"agent-2": "no stop event", "agent-3": "no stop event"}
+    assert ("refused by the processes: at least 6 (world: field 'src' 3; agent-2: field 'phi' 2; agent-3: field "
+            "'seq' 1); a lower bound for agent-2 (no stop event), agent-3 (no stop event): counted from the refusals "
+            "they logged") in format_report(report).splitlines()
+    del run.agents[3][1]  # a killed process that logged no refusal is a lower bound too
+    run.agents[2] = [r for r in run.agents[2] if r.get("event") != "malformed"]
+    run.events[-1][1]["malformed"] = {}
+    text = check(run.records()).refused.text()
+    assert text == ("none logged; a lower bound for agent-2 (no stop event), agent-3 (no stop event): counted from "
+                    "the refusals they logged")
+
+
+def test_a_restarted_agent_adds_its_killed_life_to_the_next_ones_stop_event() -> None:
+    start = {"kind": "event", "event": "start"}
+    stop_counts = {"kind": "event", "event": "stop", "malformed": {"field 'phi'": 1, "field 't'": 4}}
+    log = [malformed("agent-1", "field 'kind': expected start, got 'phi'", -1.0), start, tick(0, 0.0),
+           malformed("agent-1", "field 'phi': not a unit vector"), start,  # killed; restarted
+           malformed("agent-1", "field 'phi': not a unit vector"), stop_counts]
+    r = refusals.count({"agent-1": log})
+    assert r.by_process == {"agent-1": {"field 'phi'": 2, "field 't'": 4, "field 'kind'": 1}}
+    assert r.lower_bound == {"agent-1": "a life ended without a stop event"}
+    assert refusals.count({"agent-1": log[:4] + [stop_counts]}).exact  # one life: its stop event has it all
+    old = [start, malformed("agent-1", "field 'src': 0"), {"kind": "event", "event": "stop"}]  # a stop without counts
+    r = refusals.count({"agent-1": old})
+    assert r.by_process == {"agent-1": {"field 'src'": 1}}
+    assert r.lower_bound == {"agent-1": "its stop event has no counts"}
+    assert refusals.count({"agent-1": []}).lower_bound == {"agent-1": "no stop event"}  # no log at all: nothing known
+
+
 # -- from a run directory -----------------------------------------------------------
 
 
@@ -678,6 +756,24 @@ def test_swarm_check_and_swarm_analyze_report_one_delivery_ratio_and_latency(
     assert (phi_stats["delivered"], phi_stats["duplicates"], phi_stats["in_flight"], phi_stats["dropped"]) == (
         report.counts.delivered, report.counts.duplicates, report.counts.in_flight, report.counts.dropped_total)
     assert f"delivery ratio {report.delivery.ratio:.4f}" in format_report(report)
+
+
+def test_swarm_check_and_swarm_analyze_report_one_count_of_refusals(tmp_path: Path) -> None:
+    from swarm.analysis import metrics
+
+    run = refusing()
+    del run.agents[3][-1]  # killed
+    data = load_run(write_run(run.records(), tmp_path / "run"))
+    report = check_run(data)
+    assert report.refused == refusals.of_run(data)
+    assert metrics.run_metrics(data)["refused"] == report.refused.to_dict() == {
+        "total": 12, "exact": False, "by_reason": {"field 'phi'": 9, "field 'src'": 3},
+        "by_process": {"world": {"total": 3, "by_reason": {"field 'src'": 3}, "lower_bound": None},
+                       "target": {"total": 0, "by_reason": {}, "lower_bound": None},
+                       "agent-1": {"total": 0, "by_reason": {}, "lower_bound": None},
+                       "agent-2": {"total": 9, "by_reason": {"field 'phi'": 9}, "lower_bound": None},
+                       "agent-3": {"total": 0, "by_reason": {}, "lower_bound": "no stop event"}},
+        "text": report.refused.text()}
 
 
 def test_check_run_finds_a_phantom_in_a_run_directory(tmp_path: Path) -> None:

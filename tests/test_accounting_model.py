@@ -294,7 +294,7 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
         if ap.brk != "kill":
             reason = GONE if stop_at is not None else "duration reached"
             t_stop = (stop_at if stop_at is not None else true_t(last)) + skew
-            log.append({"kind": "event", "t": t_stop, "event": "stop", "reason": reason})
+            log.append({"kind": "event", "t": t_stop, "event": "stop", "reason": reason, "malformed": {}})
             if stop_at is not None:
                 orphaned[i] = t_stop
         agents[i] = log
@@ -492,14 +492,16 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
         pass  # SIGKILL: no stop event
     elif plan.ending == "launcher":
         t_stop = end_t + 0.012
-        target_log.append({"kind": "event", "t": t_stop, "event": "stop", "reason": GONE})
+        target_log.append({"kind": "event", "t": t_stop, "event": "stop", "reason": GONE, "malformed": {}})
         orphaned["target"] = t_stop
     else:
-        target_log.append({"kind": "event", "t": t_end, "event": "stop", "reason": "duration reached"})
+        target_log.append({"kind": "event", "t": t_end, "event": "stop", "reason": "duration reached",
+                           "malformed": {}})
 
     if world_stop is not None:
         reason = GONE if plan.ending == "launcher" else "duration reached"
-        world.append((world_stop, {"kind": "event", "t": world_stop, "event": "stop", "reason": reason}))
+        world.append((world_stop, {"kind": "event", "t": world_stop, "event": "stop", "reason": reason,
+                                    "malformed": {}}))
     world = [w for w in world if world_stop is not None or w[0] <= relay_end]
     world_log = write_log(messages, world, relay_end if world_stop is not None else None).records
     sent = {(r["src"], r["seq"]): r for r in world_log if r.get("kind") == "sent" and r["type"] == "phi"}
@@ -1063,6 +1065,7 @@ phi sent 14 (world heard 13; 1 ticks waited, 0 tick indices missing)
 copies in range 9, out of range 4: delivered 4 (+0 duplicates), dropped 5 (burst 1, range_loss 3, rate 1), \
 in flight 0; delivery ratio 0.4444; received 3
 target states 3: delivered 4, dropped 0, in flight 0
+refused by the processes: none logged; a lower bound for agent-2 (no stop event): counted from the refusals it logged
 latency (world) n=4 mean 11.78 p50 6.82 p99 31.11 max 31.72 ms
 latency (rx)    n=3 mean 16.56 p50 12.53 p99 32.82 max 33.23 ms
 link delay      n=4 mean 10.00 p50 5.00 p99 29.40 max 30.00 ms

@@ -25,6 +25,8 @@ from harness import ProcessSpawner, wait_for
 
 from swarm import messages as M
 from swarm import worldlog
+from swarm.analysis.report import analyze
+from swarm.cli import main
 from swarm.transport import Keys, TransportOptions, open_session
 
 pytestmark = pytest.mark.e2e
@@ -115,7 +117,7 @@ def records(log: Path) -> list[dict[str, Any]]:
 
 
 def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
-    processes: ProcessSpawner, tmp_path: Path
+    processes: ProcessSpawner, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "run"
     # An open router (--no-auth), as a misconfigured transport would be: what is tested here is each
@@ -178,6 +180,26 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
     assert sent_by_world and all(r["t_sent"] != 0.5 or r["seq"] != 1 for r in sent_by_world)
     # and the world's own log follows its format throughout
     assert not [r for r in worldlog.per_copy(world) if r.get("outcome") == "malformed"]
+
+    # swarm check (which still balances: a refusal is no fault of the run) and swarm analyze show the stop
+    # events' counts, per process and per reason, most frequent first.
+    counts = {name: next(r for r in records(logs / f"{name}.jsonl") if r.get("event") == "stop")["malformed"]
+              for name in ("world", "target", "agent-1", "agent-2", "agent-3")}
+    total = sum(n for c in counts.values() for n in c.values())
+    assert total == len(to_world) + sum(map(len, to_agent.values())) + 5 * len(to_all)
+
+    def most_first(c: dict[str, int]) -> str:
+        return ", ".join(f"{r} {n}" for r, n in sorted(c.items(), key=lambda rn: (-rn[1], rn[0])))
+
+    per_process = "; ".join(f"{name}: {most_first(c)}" for name, c in counts.items() if c)
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 0
+    assert f"refused by the processes: {total} ({per_process})" in capsys.readouterr().out.splitlines()
+    refused = analyze(out, figures=False).metrics["refused"]
+    assert refused == json.loads((out / "metrics.json").read_text())["refused"]
+    assert (refused["total"], refused["exact"], refused["text"]) == (total, True, f"{total} ({per_process})")
+    assert {name: c["by_reason"] for name, c in refused["by_process"].items()} == counts
+    assert refused["by_reason"] == dict(sum((Counter(c) for c in counts.values()), Counter()))
 
 
 def test_the_payload_builders_make_valid_messages_when_left_alone() -> None:

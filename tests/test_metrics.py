@@ -237,7 +237,7 @@ def write_run(path: Path, kind: str = "sim") -> None:
         json.dumps({"run_id": path.name, "kind": kind, "mode": "sampled", "scenario": "hand", "status": "finished"})
     )
     (path / "scenario.toml").write_text(
-        'name = "hand"\n[time]\nduration = 4.0\ncontrol_rate = 10.0\n'
+        'name = "hand"\n[time]\nduration = 4.0\ncontrol_rate = 10.0\nscale = 1.0\n'
         "[law]\nalpha = [1.0, 0.0, 0.0]\nrho = 1.0\ndelta0 = 0.2\ndelta = 0.2\nd = 0.5\nk3 = 2.0\n"
         '[disturbance]\nvelocity = ["0", "0", "0"]\nstart = 0.0\n'
     )
@@ -291,6 +291,34 @@ def test_run_metrics_of_an_emulated_run_include_network_and_loop(tmp_path: Path)
     assert s["latency_p50"] == pytest.approx(0.01)
     assert s["loop_rate"] == pytest.approx(10.0)
     assert s["late_p99"] == pytest.approx(0.001)
+
+
+def append_events(log: Path, *events: dict[str, object]) -> None:
+    with log.open("a") as f:
+        f.writelines(json.dumps({"kind": "event", **e}) + "\n" for e in events)
+
+
+def test_run_metrics_count_what_each_process_refused_from_its_stop_event(tmp_path: Path) -> None:
+    write_run(tmp_path / "emu", kind="emulation")
+    logs = tmp_path / "emu" / "logs"
+    bad_src = {"t": 1.0, "event": "malformed", "key": "k", "reason": "field 'src': no agent 999 in this run"}
+    append_events(logs / "world.jsonl", {**bad_src, "source": "world"},
+                  {"t": 4.0, "source": "world", "event": "stop", "reason": "duration reached",
+                   "malformed": {"field 'src'": 1, "not one msgpack object": 2}})
+    append_events(logs / "target.jsonl", {"t": 4.0, "source": "target", "event": "stop", "malformed": {"field 'v'": 1}})
+    append_events(logs / "agent-1.jsonl", {"t": 4.0, "source": "agent-1", "event": "stop", "malformed": {}})
+    append_events(logs / "agent-2.jsonl", {**bad_src, "source": "agent-2"})  # killed: no stop event
+    refused = M.run_metrics(load_run(tmp_path / "emu"))["refused"]
+    assert refused["total"] == 5 and refused["exact"] is False
+    assert refused["by_reason"] == {"field 'src'": 2, "field 'v'": 1, "not one msgpack object": 2}
+    assert {p: (c["total"], c["lower_bound"]) for p, c in refused["by_process"].items()} == {
+        "world": (3, None), "target": (1, None), "agent-1": (0, None), "agent-2": (1, "no stop event")}
+    assert refused["by_process"]["world"]["by_reason"] == {"not one msgpack object": 2, "field 'src'": 1}
+    assert refused["text"].startswith("at least 5 (world: not one msgpack object 2, field 'src' 1; "
+                                      "target: field 'v' 1; agent-2: field 'src' 1); a lower bound for agent-2 "
+                                      "(no stop event)")
+    write_run(tmp_path / "ideal")
+    assert M.run_metrics(load_run(tmp_path / "ideal"))["refused"] is None  # the simulator receives no messages
 
 
 def test_common_grid_when_agents_tick_on_their_own_clocks() -> None:

@@ -940,9 +940,9 @@ def test_run_metrics_distances_barrier_and_faults() -> None:
     assert m["run"] == {"path": "/nowhere/r1", "run_id": "r1", "scenario": "ring", "kind": "sim", "mode": "sampled",
                         "status": "finished", "n_agents": 3, "duration": 8.0, "t_end": 8.0}
     assert m["options"] == {"tol": 0.01, "window": 1.0} and m["version"] == 1
-    assert m["network"] is None and m["loop"] is None
+    assert m["network"] is None and m["loop"] is None and m["refused"] is None  # an ideal run receives nothing
     assert set(m) == {"version", "run", "options", "params", "convergence", "steady_state", "agents", "distance",
-                      "pseudo", "barrier", "network", "loop", "faults", "summary"}
+                      "pseudo", "barrier", "network", "loop", "refused", "faults", "summary"}
     json.dumps(m, allow_nan=False)
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import html
 import json
 import shutil
 import sys
@@ -129,6 +130,7 @@ def test_analyze_writes_metrics_figures_and_a_report(sim_run: Path, tmp_path: Pa
     labels = [row[0] for row in table[1:]]
     assert "min distance" in labels and "barrier violations" in labels
     assert not any(label.startswith("delivery") for label in labels)  # ideal run: no network rows
+    assert "refused" not in page.tables and "refused by the processes" not in printed  # nor refusals
     assert {"agents", "pairs"} <= set(page.tables)
     assert len(page.tables["pairs"]) == 1 + 3
     embedded = [img["src"] for img in page.images if (img.get("src") or "").startswith("data:image/png;base64,")]
@@ -137,6 +139,33 @@ def test_analyze_writes_metrics_figures_and_a_report(sim_run: Path, tmp_path: Pa
     assert 'name = "quick"' in page.pre["scenario"]
     assert page.links == []  # self-contained: nothing to fetch
     assert page.notes == []
+
+
+def test_the_report_shows_what_each_process_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from test_metrics import append_events, write_run
+
+    run = tmp_path / "emu"
+    write_run(run, kind="emulation")
+    append_events(run / "logs" / "world.jsonl", {"t": 4.0, "source": "world", "event": "stop",
+                                                 "malformed": {"field 'src'": 3, "field 'phi'": 1}})
+    append_events(run / "logs" / "agent-1.jsonl", {"t": 4.0, "source": "agent-1", "event": "stop", "malformed": {}})
+    append_events(run / "logs" / "agent-2.jsonl", {"t": 1.0, "source": "agent-2", "event": "malformed", "key": "k",
+                                                   "reason": "field 'phi': not a unit vector in the target plane"})
+    assert main(["analyze", str(run), "--no-figures"]) == 0
+    line = ("at least 5 (world: field 'src' 3, field 'phi' 1; agent-2: field 'phi' 1); a lower bound for target (no "
+            "stop event), agent-2 (no stop event): counted from the refusals they logged")
+    assert f"refused by the processes: {line}" in capsys.readouterr().out.splitlines()
+    assert json.loads((run / "metrics.json").read_text())["refused"]["text"] == line
+    page = parse(run / "report.html")
+    assert page.tables["refused"] == [
+        ["process", "refused", "by reason", "a lower bound because"],
+        ["world", "4", "field 'src': 3, field 'phi': 1", ""],
+        ["target", "at least 0", "-", "no stop event"],
+        ["agent-1", "0", "-", ""],
+        ["agent-2", "at least 1", "field 'phi': 1", "no stop event"],
+        ["all", "at least 5", "field 'src': 3, field 'phi': 2", ""],
+    ]
+    assert f"Refused by the processes: {line}." in html.unescape((run / "report.html").read_text())
 
 
 def test_without_matplotlib_analyze_still_writes_metrics_and_says_how_to_get_figures(

@@ -122,6 +122,8 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     print(format_table(["metric", "value", "unit"], [(label, value, unit) for _, label, value, unit, _ in summary_rows(result.metrics)]))
     if result.metrics.get("load"):
         print(result.metrics["load"]["text"])
+    if result.metrics.get("refused") is not None:
+        print(f"refused by the processes: {result.metrics['refused']['text']}")
     print(f"metrics: {result.metrics_path}")
     print(f"report:  {result.report_path}")
     if result.figures:

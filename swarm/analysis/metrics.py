@@ -55,6 +55,10 @@ Control loop (emulated runs)
     Achieved rate = (ticks - 1) / (last tick - first tick) in ticks per
     simulated second, against the nominal ``time.control_rate``; the tick
     lateness percentiles from the records' ``late`` field; the longest gap.
+Refusals (emulated runs)
+    The messages each process refused as malformed or implausible, per
+    process and per reason, from its stop event (a lower bound for a process
+    without one): :func:`swarm.refusals.of_run`, as ``swarm check`` prints them.
 """
 
 from __future__ import annotations
@@ -66,7 +70,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import worldlog
+from swarm import refusals, worldlog
 from swarm.data import RunData
 
 DEFAULT_TOL = 0.01  # m
@@ -608,8 +612,8 @@ def run_metrics(
 
     Top-level keys: ``run``, ``options``, ``params``, ``summary`` (as
     :func:`summary`), ``convergence``, ``steady_state``, ``agents`` (by id as a
-    string), ``distance``, ``pseudo``, ``barrier``, ``network`` and ``loop``
-    (None for ideal runs), ``faults``.
+    string), ``distance``, ``pseudo``, ``barrier``, ``network``, ``loop`` and
+    ``refused`` (None for ideal runs; :meth:`swarm.refusals.Refusals.to_dict`), ``faults``.
     """
     if tol <= 0:
         raise ValueError(f"tolerance must be positive, got {tol}")
@@ -692,6 +696,7 @@ def run_metrics(
     }
 
     network = message_stats(data.messages) if (emulated or data.messages) else None
+    refused = refusals.of_run(data)
     loop = None
     if emulated and s.ids:
         loops = [per_agent[str(i)]["loop"] for i in s.ids]
@@ -738,6 +743,7 @@ def run_metrics(
         "barrier": barrier,
         "network": network,
         "loop": loop,
+        "refused": None if refused is None else refused.to_dict(),
         "faults": s.faults,
     }
     out["summary"] = summary(out)

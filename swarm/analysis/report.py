@@ -8,8 +8,9 @@ and writes into the run directory::
     figures/*.png       the paper's panels and an overview (needs matplotlib)
     report.html         one file to open in a browser: summary table, figures
                         embedded as base64 PNG, per-agent and per-pair tables,
-                        network and control-loop tables for emulated runs,
-                        fault windows, the scenario TOML and the manifest
+                        network, control-loop and refused-message tables for
+                        emulated runs, fault windows, the scenario TOML and
+                        the manifest
 
 Without matplotlib the report has no images and says how to get them.
 """
@@ -352,6 +353,23 @@ def render_html(
                             [[format_value(loop[k]) for k in ("nominal_rate", "rate_min", "rate_mean", "late_p50",
                                                               "late_p99", "late_max", "max_gap")]],
                             table_id="loop", numeric_from=0))
+
+    refused = metrics.get("refused")
+    if refused is not None:
+        parts.append('<h2 id="refusals">Refused messages</h2>')
+        parts.append(f'<p id="refused">Refused by the processes: {esc(refused["text"])}.</p>')
+        def by_reason(counts: Mapping[str, int]) -> str:
+            return ", ".join(f"{r}: {n}" for r, n in counts.items()) or "-"
+
+        by_process = [[p, c["total"] if c["lower_bound"] is None else f"at least {c['total']}",
+                       by_reason(c["by_reason"]), c["lower_bound"] or ""] for p, c in refused["by_process"].items()]
+        by_process.append(["all", refused["total"] if refused["exact"] else f"at least {refused['total']}",
+                           by_reason(refused["by_reason"]), ""])
+        parts.append(html_table(["process", "refused", "by reason", "a lower bound because"], by_process,
+                                table_id="refused", numeric_from=1, numeric_to=2))
+        parts.append("<p>Messages a process dropped as malformed or implausible, counted by reason in its stop event "
+                     "(a process without one, killed, counts only the refusals it logged). They do not fail the "
+                     "run: a hostile sender is not the run's fault.</p>")
 
     if metrics.get("faults"):
         parts.append("<h2>Faults</h2>")
