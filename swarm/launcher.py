@@ -40,7 +40,7 @@ import numpy as np
 import psutil
 import zenoh
 
-from swarm import access, outcome, tls
+from swarm import access, outcome, refusals, tls
 from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
@@ -473,11 +473,16 @@ class Launcher:
                 print(f"swarm run: {status}", file=sys.stderr)
         if self.write_failed and not status.startswith("failed"):
             status = f"failed: {self.write_failed}"
+        names = dict.fromkeys(access.identity(c.role, c.ident) for c in self.children)
+        refused = refusals.count({n: outcome.events(self.run_dir.logs / f"{n}.jsonl") for n in names})
+        if refused.total:
+            print(f"swarm run: {refused.text()}", file=sys.stderr)
         try:
             self.run_dir.update(
                 status=status if not died else f"{status}; failed: {', '.join(died)}",
                 finished=time.time(),
                 processes=[c.manifest_entry() for c in self.children],
+                refused=refused.to_dict(),
             )
             self._record_load()
         except OSError as exc:  # (disk full: the next command marks the run crashed)

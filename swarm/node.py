@@ -38,7 +38,7 @@ from typing import Any
 import zenoh
 
 from swarm import messages as M
-from swarm import tls
+from swarm import refusals, tls
 from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
 from swarm.faults import FaultError
@@ -257,7 +257,7 @@ class Node:
 
     def refuse(self, key: str, reason: str) -> None:
         """Drop a bad input: counted by reason, logged (the first MALFORMED_LOGGED in full), never raised."""
-        self.malformed[reason.split(":")[0]] += 1
+        self.malformed[refusals.reason_key(reason)] += 1
         total = sum(self.malformed.values())
         if total <= MALFORMED_LOGGED:
             self.event("malformed", key=key, reason=reason)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +47,21 @@ def stop_event(path: Path) -> dict[str, Any] | None:
             if isinstance(record, dict):
                 return record
     return None
+
+
+def events(path: Path) -> Iterator[dict[str, Any]]:
+    """The events of a log, without parsing its other records (the end of a run reads them all)."""
+    if not path.is_file():
+        return
+    with open(path, "rb") as f:
+        for line in f:
+            if b'"kind":"event"' in line:
+                try:
+                    record = json.loads(line)
+                except ValueError:  # (a torn last line: the readers say so; here it holds no count)
+                    continue
+                if isinstance(record, dict):
+                    yield record
 
 
 def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> list[str]:

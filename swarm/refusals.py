@@ -19,10 +19,12 @@ from __future__ import annotations
 from collections import Counter
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from swarm.data import RunData
 from swarm.logfile import is_int
+
+if TYPE_CHECKING:  # (the processes count with reason_key: no analysis imports for them)
+    from swarm.data import RunData
 
 __all__ = ["Refusals", "count", "from_events", "of_run", "processes_of", "reason_key"]
 

@@ -173,7 +173,12 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
         assert ticks[-1]["t"] >= DURATION - DT
         assert ticks[-1]["target_age"] < 0.1  # good target states still arrive after the injection
         assert all(math.isfinite(x) for t in ticks for x in t["p"])
-    assert json.loads(manifest_path.read_text())["status"] == "finished"
+    final = json.loads(manifest_path.read_text())
+    assert final["status"] == "finished"
+    # The manifest has the same counts, per process (the launcher's own count of the logs).
+    sent_to = {name: len(sent) for name, sent in expected.items()}
+    assert {p: c["total"] for p, c in final["refused"]["by_process"].items() if p in sent_to} == sent_to
+    assert final["refused"]["exact"] is True
     # None of the bad phi messages reached the relay: everything the world relayed is a real agent's.
     world = records(logs / "world.jsonl")
     sent_by_world = worldlog.sent_records(world, "phi")
