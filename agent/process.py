@@ -17,6 +17,8 @@ import queue
 import sys
 import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
 
@@ -24,6 +26,7 @@ import numpy as np
 import zenoh
 
 from agent.controller import AgentCore
+from swarm import fault_codec as C
 from swarm import faults as F
 from swarm import messages as M
 from swarm.clock import VirtualClock
@@ -71,7 +74,7 @@ class AgentProcess:
         self.rate = float(node.scenario.raw["time"]["control_rate"])
         self.faults: dict[str, tuple[F.Fault, float]] = {}  # id -> (fault, applied at)
         # Fault requests and the world's token come on Zenoh's threads: handed to the tick through a queue,
-        # ("fault", request, reply callback) or ("end", None, None).
+        # ("fault", request, the queue for its reply) or ("end", None, None).
         self.inbox: queue.SimpleQueue[tuple[str, Any, Any]] = queue.SimpleQueue()
         self.world_gone = False  # its liveliness token went: no more input will come
         self.k: int | None = None  # virtual time: the index of the tick being run
@@ -99,7 +102,7 @@ class AgentProcess:
             self.target_sub = node.subscribe_polled(node.keys.target_in(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
-        node.serve_faults(f"agent/{i}", self._on_fault)
+        node.serve_faults(f"agent/{i}", self._on_fault, C.CLIENT_OPS)
 
     def _take_input(self) -> bool:
         """Take in every copy waiting; True if the world's end of input was among them (its
@@ -129,54 +132,61 @@ class AgentProcess:
             self.inbox.put(("end", None, None))
 
     # -- faults on this agent (slow, skew, disturb), from the launcher -------------
-    def _on_fault(self, request: dict[str, Any]) -> dict[str, Any]:
-        # Applied by the tick loop's thread, so the core is never changed under a running tick.
-        done: queue.SimpleQueue[dict[str, Any]] = queue.SimpleQueue()
-        if request.get("op") == "clear":
-            ident = str(request.get("id"))
-            if ident not in self.faults:
-                raise F.FaultError(f"agent {self.node.ident} has no active fault {ident!r}")
-        else:
-            fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
-            if fault.owner != "agent" or not fault.id:
-                raise F.FaultError(f"agent {self.node.ident} cannot apply {fault.kind}")
-        self.inbox.put(("fault", request, done.put))
+    def _on_fault(self, request: C.Request) -> C.Reply:
+        """A request (decoded and validated by swarm.fault_codec), answered by the tick loop's
+        thread, so that the core is never changed under a running tick."""
+        done: queue.SimpleQueue[C.Reply | F.FaultError] = queue.SimpleQueue()
+        self.inbox.put(("fault", request, done))
         try:
-            return done.get(timeout=2.0)
+            reply = done.get(timeout=2.0)
         except queue.Empty:
-            return {"ok": False, "error": f"agent {self.node.ident} did not apply the fault within 2 s (paused?)"}
+            raise F.FaultError(f"agent {self.node.ident} did not apply the fault within 2 s (paused?)") from None
+        if isinstance(reply, F.FaultError):
+            raise reply
+        return reply
 
-    def _apply_fault(self, request: dict[str, Any], now: float) -> dict[str, Any]:
-        if request.get("op") == "clear":
-            self._clear(str(request["id"]), now, "requested")
-            return {"ok": True, "t": now}
-        fault = F.from_dict(request["fault"], n_agents=self.node.scenario.n)
-        assert self.node.clock is not None
-        # Durations run on the run's clock, not on this agent's (possibly skewed) one.
-        self.faults[fault.id] = (fault, now - self.node.clock.offset)
-        self._configure()
-        self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
-        return {"ok": True, "t": now, "applied": fault.describe()}
+    def _serve_fault(self, request: C.Request, now: float) -> C.Reply:
+        match request:
+            case C.Apply(fault):
+                if fault.owner != "agent" or fault.spec.effect not in EFFECTS or not fault.id:
+                    raise F.FaultError(f"agent {self.node.ident} cannot apply {fault.kind}")
+                assert self.node.clock is not None
+                # Durations run on the run's clock, not on this agent's (possibly skewed) one.
+                self.faults[fault.id] = (fault, now - self.node.clock.offset)
+                self._configure()
+                self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
+                return C.Ack(now, fault.describe())
+            case C.Clear(ident):
+                if ident not in self.faults:
+                    raise F.FaultError(f"agent {self.node.ident} has no active fault {ident!r}")
+                self._clear(ident, now, "requested")
+                return C.Ack(now)
+            case C.ListFaults():
+                return C.Active(tuple(C.ActiveFault(fault, t) for fault, t in self.faults.values()))
+        raise F.FaultError(f"agent {self.node.ident} does not answer {C.to_json(request)['op']!r}")
 
     def _clear(self, ident: str, now: float, why: str) -> None:
         fault, _ = self.faults.pop(ident)
         self._configure()
         self.node.event("fault_cleared", id=ident, fault=fault.to_dict(), why=why)
 
+    def _clear_due(self, run_now: float, now: float) -> None:
+        """Clear the faults whose time is over at ``run_now`` (the run's clock): the agent alone
+        times its own."""
+        for ident, (fault, applied) in list(self.faults.items()):
+            if fault.duration is not None and run_now >= applied + fault.duration:
+                self._clear(ident, now, "duration over")
+
     def _configure(self) -> None:
-        """Rate, clock offset and extra disturbance from the active faults (last applied wins)."""
-        self.rate = float(self.node.scenario.raw["time"]["control_rate"])
-        offset = 0.0
-        self.core.extra_disturbances = []
+        """Rate, clock offset and extra disturbance from the active faults, in the order applied,
+        each by its kind's effect (EFFECTS; of two rates or offsets the last applied holds)."""
+        levers = Levers(float(self.node.scenario.raw["time"]["control_rate"]))
         for fault, _ in self.faults.values():
-            if fault.kind == "slow":
-                self.rate = fault.params["rate"]
-            elif fault.kind == "skew":
-                offset = fault.params["offset"]
-            elif fault.kind == "disturb":
-                self.core.extra_disturbances.append(VectorExpression(fault.params["velocity"], "disturb.velocity"))
+            EFFECTS[fault.spec.effect](levers, fault)
+        self.rate = levers.rate
+        self.core.extra_disturbances = levers.disturbances
         assert self.node.clock is not None
-        self.node.clock.offset = offset
+        self.node.clock.offset = levers.offset
 
     def _loop(self) -> None:
         if self.node.virtual:
@@ -311,9 +321,7 @@ class AgentProcess:
             return
         if grant.step != "publish":
             return
-        for ident, (fault, applied) in list(self.faults.items()):
-            if fault.duration is not None and grant.t >= applied + fault.duration:
-                self._clear(ident, now, "duration over")
+        self._clear_due(grant.t, now)
         now = clock.now()  # (a skew may have ended: the tick's publish and compute share one time)
         dt = sc.control_dt
         phase = float(sc.phase_offsets[i - 1])
@@ -339,24 +347,21 @@ class AgentProcess:
         self.tick_pub.put(M.encode_batch([M.encode(tick), M.encode(ready)]))
 
     def _take(self, kind: str, msg: Any, extra: Any, now: float | None) -> None:
-        """One item of the inbox: a fault request (refused once the run is over), or the world's
-        token gone ("end", which wakes the drain: during the run it is ignored)."""
+        """One item of the inbox: a fault request (refused once the run is over), its reply or
+        refusal put on ``extra``; or the world's token gone ("end", which wakes the drain: during
+        the run it is ignored)."""
         if kind == "end":
             return
-        elif now is None:
-            extra({"ok": False, "error": f"agent {self.node.ident} has finished its run"})
-        else:
-            try:
-                extra(self._apply_fault(msg, now))
-            except F.FaultError as exc:
-                extra({"ok": False, "error": str(exc)})
+        try:
+            if now is None and not isinstance(msg, C.ListFaults):  # (what it holds it can still say)
+                raise F.FaultError(f"agent {self.node.ident} has finished its run")
+            extra.put(self._serve_fault(msg, self.node.now() if now is None else now))
+        except F.FaultError as exc:
+            extra.put(exc)
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None
-        run_now = now - self.node.clock.offset  # ``now`` is this agent's clock: skewed by a skew fault
-        for ident, (fault, applied) in list(self.faults.items()):
-            if fault.duration is not None and run_now >= applied + fault.duration:
-                self._clear(ident, now, "duration over")
+        self._clear_due(now - self.node.clock.offset, now)  # (``now`` is this agent's clock: a skew shifts it)
         while True:
             try:
                 kind, msg, extra = self.inbox.get_nowait()
@@ -375,3 +380,29 @@ class AgentProcess:
         else:
             self.tick_pub.put(M.encode(M.TickMsg(src=i, seq=k, t=t_send, p=p, phi=np.asarray(phi).tolist())))  # type: ignore[arg-type]
         self.node.write(record)
+
+
+@dataclass
+class Levers:
+    """What the active faults make of an agent: its control rate, its clock's offset, and the
+    disturbances added to the scenario's."""
+
+    rate: float
+    offset: float = 0.0
+    disturbances: list[Callable[[float], Any]] = field(default_factory=list)
+
+
+def _rate(levers: Levers, fault: F.Fault) -> None:
+    levers.rate = fault.params["rate"]
+
+
+def _clock(levers: Levers, fault: F.Fault) -> None:
+    levers.offset = fault.params["offset"]
+
+
+def _disturbance(levers: Levers, fault: F.Fault) -> None:
+    levers.disturbances.append(VectorExpression(fault.params["velocity"], "disturb.velocity"))
+
+
+EFFECTS: dict[str, Callable[[Levers, F.Fault], None]] = {"rate": _rate, "clock": _clock, "disturbance": _disturbance}
+"""How an agent applies the effect of each kind it owns (swarm.faults.Kind.effect)."""

@@ -61,6 +61,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import faults as F
 from swarm import refusals, worldlog
 from swarm.data import RunData, load_run
 from swarm.logfile import LogFormatError, check_fields, check_kind, is_num, iter_jsonl_lines
@@ -371,10 +372,11 @@ def _check_event(where: str, r: Mapping[str, Any]) -> None:
         check_fields(where, r, {"t": "num"})
     fault = r.get("fault")
     if r.get("event") == "fault_applied" and isinstance(fault, Mapping):
-        name = {"skew": "offset", "duplicate": "p"}.get(str(fault.get("kind")))
-        if name is not None and name in fault and not is_num(fault[name]):
-            raise LogFormatError(f"{where}: fault_applied event ({fault.get('kind')}) has a malformed field "
-                                 f"{name!r}: {str(fault[name])[:60]} (expected a finite number)")
+        kind = F.KINDS.get(str(fault.get("kind")))
+        for name in kind.accounting.values() if kind is not None else ():
+            if name in fault and not is_num(fault[name]):
+                raise LogFormatError(f"{where}: fault_applied event ({fault.get('kind')}) has a malformed field "
+                                     f"{name!r}: {str(fault[name])[:60]} (expected a finite number)")
 
 
 def check_run(data: RunData, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
@@ -413,16 +415,17 @@ def _last_time(records: Iterable[Mapping[str, Any]]) -> float | None:
     return max(times) if times else None
 
 
-def _faults_applied(records: Iterable[Mapping[str, Any]], kind: str) -> list[Mapping[str, Any]]:
-    """The ``fault`` dicts of a log's ``fault_applied`` events of one kind."""
+def _fault_values(records: Iterable[Mapping[str, Any]], role: str) -> list[float]:
+    """What a log's ``fault_applied`` events say of one role in the accounts: the value of the
+    field each kind gives that role (:attr:`swarm.faults.Kind.accounting`, e.g. ``duplicates``:
+    a duplicate fault's ``p``), 0 where the event lacks it."""
     out = []
     for r in records:
         fault = r.get("fault")
-        if (
-            r.get("kind") == "event" and r.get("event") == "fault_applied"
-            and isinstance(fault, Mapping) and fault.get("kind") == kind
-        ):
-            out.append(fault)
+        if r.get("kind") == "event" and r.get("event") == "fault_applied" and isinstance(fault, Mapping):
+            kind = F.KINDS.get(str(fault.get("kind")))
+            if kind is not None and role in kind.accounting:
+                out.append(float(fault.get(kind.accounting[role], 0.0)))
     return out
 
 
@@ -492,9 +495,8 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
     world_end = world_stop if world_stop is not None else _last_time(world)
     # Faults that change what balances: duplication allows second copies, a skewed
     # clock widens every comparison of that agent's times with the others'.
-    dup_ok = rec.duplicate > 0 or any(float(x.get("p", 0.0)) > 0 for x in _faults_applied(world, "duplicate"))
-    skew = {i: max((abs(float(x.get("offset", 0.0))) for x in _faults_applied(log, "skew")), default=0.0)
-            for i, log in rec.agents.items()}
+    dup_ok = rec.duplicate > 0 or any(p > 0 for p in _fault_values(world, "duplicates"))
+    skew = {i: max((abs(x) for x in _fault_values(log, "clock_offset")), default=0.0) for i, log in rec.agents.items()}
 
     def ce(i: Any) -> float:
         return skew.get(i, 0.0) if isinstance(i, int) else 0.0

@@ -56,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("scenarios", help="list the built-in scenarios", description="List the built-in scenarios.")
-    p.add_argument("--fields", action="store_true", help="also list every scenario field with its default")
+    p.add_argument(
+        "--fields", action="store_true", help="also list every scenario field: its default, meaning and what it accepts"
+    )
     p.add_argument("--show", metavar="NAME", help="print one scenario's resolved TOML")
 
     p = sub.add_parser(
@@ -122,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
         "prints what was applied.  Special forms: 'swarm fault RUN list' (active faults), "
         "'swarm fault RUN clear ID|all'.",
         formatter_class=argparse.RawDescriptionHelpFormatter,
-        epilog="fault kinds and fields:\n" + _fault_table(faults) + "\n\nexamples:\n"
+        epilog="fault kinds (values on the command line in order; any field also as name=value):\n"
+        + faults.text_table() + "\n\nexamples:\n"
         "  swarm fault runs/X loss 0.3 --agent 2 --for 5\n"
         "  swarm fault runs/X partition 1,2 3 --for 4\n"
         "  swarm fault runs/X delay 0.05 jitter=0.01 dist=normal --link 1:2\n"
@@ -180,11 +183,14 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     for name in scenario_mod.builtin_names():
         sc = scenario_mod.load(name)
         print(f"{name:22s} {sc.n:3d} agents  {sc.duration:5.1f} s  {sc.description}")
-    if args.fields:
-        for section, fields in scenario_mod.SCHEMA.items():
-            print(f"\n[{section}]")
-            for key, (default, _, text) in fields.items():
-                print(f"  {key:14s} = {default!r:24}  {text}")
+    if args.fields:  # from the sections' types (swarm.scenario.SECTIONS): default, help, what each expects
+        import json
+
+        for section, docs in scenario_mod.field_docs().items():
+            print(f"\n[{section}]" if section else "\n(top level)")
+            for doc in docs:
+                # These defaults (numbers, strings, booleans, lists of them) are written alike in JSON and TOML.
+                print(f"  {doc.name:14s} = {json.dumps(doc.default):24}  {doc.help}; {doc.expected}")
     return 0
 
 
@@ -210,21 +216,11 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fault_table(faults) -> str:
-    rows = []
-    for kind, (owner, spec, _) in faults.KINDS.items():
-        names = " ".join(n.upper() if d is faults.REQUIRED else f"[{n}={d}]" for n, _, d in spec)
-        if kind == "partition":
-            names = "GROUP GROUP ... (e.g. 1,2 3)"
-        words = " ".join(w for w in ("AGENT" if kind in faults.AGENT_FIRST else "", names) if w)
-        rows.append(f"  {kind:16s} {words:46s} ({owner})")
-    return "\n".join(rows)
-
-
 def cmd_fault(args: argparse.Namespace) -> int:
     import json
 
     from swarm import access, faults, tls
+    from swarm import fault_codec as C
     from swarm.transport import Keys, TransportError, TransportOptions, open_session
 
     run = rundir.open_existing(_run_path(args.run))
@@ -233,16 +229,18 @@ def cmd_fault(args: argparse.Namespace) -> int:
     if run.manifest.get("status") != "running" or not run.manifest.get("endpoint"):
         raise CliError(f"run {run.run_id} is not running (status: {run.manifest.get('status')})")
     words = args.words
+    request: C.Request
+    expect: type[C.Applied] | type[C.Cleared] | type[C.Active]
     if words[0] == "list":
-        request: dict = {"op": "list"}
+        request, expect = C.ListFaults(), C.Active
     elif words[0] == "clear":
         if len(words) != 2:
             raise CliError("usage: swarm fault RUN clear ID|all")
-        request = {"op": "clear", "id": words[1]}
+        request, expect = C.Clear(words[1]), C.Cleared
     else:
         n = int(run.manifest.get("n_agents", 0)) or None
         fault = faults.from_words(words, agent=args.agent, link=args.link, duration=args.duration, n_agents=n)
-        request = {"op": "apply", "fault": fault.to_dict()}
+        request, expect = C.Apply(fault), C.Applied
     keys = Keys(run.run_id)
     try:
         login = access.read_login(run.path, "fault")
@@ -251,28 +249,29 @@ def cmd_fault(args: argparse.Namespace) -> int:
     try:
         opts = TransportOptions(connect=(run.manifest["endpoint"],), login=login, tls=tls.for_run(run.path))
         with open_session(opts) as session:
-            replies = list(session.get(keys.fault, payload=json.dumps(request).encode(), timeout=args.timeout))
+            replies = list(session.get(keys.fault, payload=C.encode(request), timeout=args.timeout))
     except TransportError:
         # The manifest still says running, but nobody answers: the launcher died without finishing it.
         raise CliError(f"run {run.run_id} is not running: nothing answers at {run.manifest['endpoint']} "
                        "(its launcher is gone; its manifest still says 'running')") from None
-    answers = [json.loads(r.ok.payload.to_bytes()) for r in replies if r.ok is not None]
+    answers = [C.decode_reply(r.ok.payload.to_bytes(), expect) for r in replies if r.ok is not None]
     if not answers:
         print(f"swarm fault: error: no acknowledgement from run {run.run_id} within {args.timeout:g} s", file=sys.stderr)
         return 1
-    answer = answers[0]
-    if not answer.get("ok"):
-        print(f"swarm fault: error: {answer.get('error')}", file=sys.stderr)
-        return 1
-    if request["op"] == "apply":
-        print(f"{answer['id']} applied at t={answer['t']:.3f} s: {answer['applied']}")
-    elif request["op"] == "clear":
-        print(f"cleared: {', '.join(answer['cleared']) or 'nothing'}")
-    else:
-        for f in answer["active"]:
-            print(f"{f['id']}  since t={f['applied_at']:.3f} s  {json.dumps({k: v for k, v in f.items() if k not in ('id', 'applied_at')})}")
-        if not answer["active"]:
-            print("no active faults")
+    match answers[0]:
+        case C.Error(error):
+            print(f"swarm fault: error: {error}", file=sys.stderr)
+            return 1
+        case C.Applied(ident, t, applied):
+            print(f"{ident} applied at t={t:.3f} s: {applied}")
+        case C.Cleared(cleared):
+            print(f"cleared: {', '.join(cleared) or 'nothing'}")
+        case C.Active(active):
+            for a in active:
+                shown = {k: v for k, v in a.fault.to_dict().items() if k != "id"}
+                print(f"{a.fault.id}  since t={a.applied_at:.3f} s  {json.dumps(shown)}")
+            if not active:
+                print("no active faults")
     return 0
 
 

@@ -378,14 +378,8 @@ class Launcher:
                 query = self.fault_requests.get_nowait()
             except queue.Empty:
                 break
-            try:
-                request = json.loads(query.payload.to_bytes() if query.payload is not None else b"")
-                if not isinstance(request, dict):
-                    raise ValueError("expected a JSON object")
-                reply = self.fault_control.handle(request)
-            except ValueError as exc:
-                reply = {"ok": False, "error": f"unreadable fault request: {exc}"}
-            query.reply(self.keys.fault, json.dumps(reply).encode())
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            query.reply(self.keys.fault, self.fault_control.answer(payload))  # (never raises: swarm.fault_codec)
         self.fault_control.tick()
         held = _number(self.live.world.get("held"))
         if self.virtual and held is not None and held > self._released:

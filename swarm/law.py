@@ -57,6 +57,8 @@ from typing import Any, NamedTuple, Protocol, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from swarm.config import NonNegative, Positive, Real, Vec3, check_fields
+
 Array = NDArray[np.float64]
 
 try:  # np.einsum(..., optimize=False) is exactly this call, without its Python wrapper
@@ -101,14 +103,11 @@ class LogBarrier:
         tangent line there so that ``value`` stays finite and consistent.
     """
 
-    delta: float
-    guard: float = 0.25
+    delta: Positive
+    guard: Positive = 0.25
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.delta) and self.delta > 0):
-            raise LawInputError(f"law.delta must be a positive number, got {self.delta}")
-        if not (np.isfinite(self.guard) and self.guard > 0):
-            raise LawInputError(f"law.barrier_guard must be a positive number, got {self.guard}")
+        check_fields(self, {"delta": "law.delta", "guard": "law.barrier_guard"}, error=LawInputError)
 
     @property
     def threshold(self) -> float:
@@ -136,35 +135,26 @@ class LawParams:
     ``u_max`` (m/s) limits ||u||; ``None`` (the paper's law) leaves it free.
     """
 
-    alpha: tuple[float, float, float]
-    rho: float
-    k0: float
-    k1: float
-    k2: float
-    k3: float
+    alpha: Vec3
+    rho: Positive
+    k0: Real
+    k1: Positive
+    k2: Positive
+    k3: NonNegative
     barrier: Barrier
-    u_max: float | None = None
+    u_max: Positive | None = None
     axis_eps: float = 1e-9
     _axis_fallback: Array = field(init=False, repr=False, compare=False)
     _alpha: Array = field(init=False, repr=False, compare=False)
     _cross_t: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        check_fields(self, _LAW_LABELS, error=LawInputError)  # the types above; an int becomes a float
         a = np.asarray(self.alpha, dtype=float)
-        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) == 0:
-            raise LawInputError(f"law.alpha must be a non-zero 3-vector, got {self.alpha}")
+        if np.linalg.norm(a) == 0:
+            raise LawInputError(f"field 'law.alpha': expected a non-zero 3-vector, got {list(self.alpha)}")
         a = a / np.linalg.norm(a)
         object.__setattr__(self, "alpha", tuple(float(v) for v in a))
-        for name in ("rho", "k1", "k2"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise LawInputError(f"law.{name} must be a positive number, got {v}")
-        for name in ("k0", "k3"):
-            v = getattr(self, name)
-            if not np.isfinite(v) or (name == "k3" and v < 0):
-                raise LawInputError(f"law.{name} must be a finite number{' >= 0' if name == 'k3' else ''}, got {v}")
-        if self.u_max is not None and not (np.isfinite(self.u_max) and self.u_max > 0):
-            raise LawInputError(f"law.u_max must be a positive number or off, got {self.u_max}")
         object.__setattr__(self, "_axis_fallback", _orthogonal_unit(a))
         object.__setattr__(self, "_alpha", a)
         # alpha x v = Omega(alpha) v; rows of phi times Omega^T give alpha x phi_i (hot path: no np.cross).
@@ -174,6 +164,9 @@ class LawParams:
     @property
     def alpha_vec(self) -> Array:
         return self._alpha.copy()
+
+
+_LAW_LABELS = {name: f"law.{name}" for name in ("alpha", "rho", "k0", "k1", "k2", "k3", "u_max")}
 
 
 def _orthogonal_unit(a: Array) -> Array:

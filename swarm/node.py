@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import math
 import os
@@ -29,7 +28,7 @@ import signal
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
@@ -38,10 +37,9 @@ from typing import Any
 import zenoh
 
 from swarm import messages as M
-from swarm import refusals, tls
+from swarm import fault_codec, refusals, tls
 from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
-from swarm.faults import FaultError
 from swarm.logfile import JsonlWriter
 from swarm.procs import EXIT_LOG_FAILED, EXIT_NO_START
 from swarm.rundir import RunDir, open_existing
@@ -264,24 +262,17 @@ class Node:
         if total == 1 or total % 1000 == 0:
             log.warning("%s: dropped malformed message on %s: %s (%d so far)", self.name, key, reason, total)
 
-    def serve_faults(self, name: str, handler: Callable[[dict[str, Any]], dict[str, Any]]) -> None:
-        """Answer the launcher's fault requests on ``<prefix>/fault/<name>`` (JSON in, JSON out)."""
+    def serve_faults(self, name: str, handler: Callable[[fault_codec.Request], fault_codec.Reply],
+                     ops: Collection[str]) -> None:
+        """Answer the launcher's fault requests on ``<prefix>/fault/<name>``: each decoded and
+        validated once (:mod:`swarm.fault_codec`, ``ops`` the ones this process answers), handed
+        to ``handler`` typed; a bad request or a failure is an error reply, never raised."""
         assert self.session is not None
         key = self.keys.fault_node(name)
 
         def on_query(query: zenoh.Query) -> None:
-            try:
-                raw = query.payload.to_bytes() if query.payload is not None else b""
-                request = json.loads(raw)
-                if not isinstance(request, dict):
-                    raise FaultError("a fault request is a JSON object")
-                reply = handler(request)
-            except (ValueError, FaultError) as exc:  # JSONDecodeError is a ValueError
-                reply = {"ok": False, "error": str(exc)}
-            except Exception as exc:  # never let a bad request kill the process
-                log.exception("%s: fault request failed", self.name)
-                reply = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
-            query.reply(key, json.dumps(reply).encode())
+            payload = query.payload.to_bytes() if query.payload is not None else None
+            query.reply(key, fault_codec.answer(payload, handler, ops=ops, n_agents=self.scenario.n, who=self.name))
 
         self._undeclare.append(self.session.declare_queryable(key, on_query))
 

@@ -55,6 +55,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from swarm import faults as F
 from swarm import law as L
 from swarm import scenario as scenario_mod
 from swarm.expr import ExpressionError, VectorExpression
@@ -135,13 +136,15 @@ def _check(log: Log, index: int, record: Mapping[str, Any], fields: Mapping[str,
 
 
 def _check_event(log: Log, index: int, record: Mapping[str, Any]) -> VectorExpression | None:
-    """An agent's event; for a ``disturb`` fault applied, its velocity expression."""
+    """An agent's event; for a fault applied whose effect is an extra disturbance (``disturb``:
+    swarm.faults.KINDS, as agent.process applies it), its velocity expression."""
     if record.get("event") != "fault_applied":
         return None
     fault = record.get("fault")
     if not isinstance(fault, dict) or not isinstance(fault.get("kind"), str):
         raise LogFormatError(f"{log.where(index)}: fault_applied event has no fault table with a 'kind'")
-    if fault["kind"] != "disturb":
+    kind = F.KINDS.get(fault["kind"])
+    if kind is None or kind.effect != "disturbance":
         return None
     if not isinstance(record.get("id"), str):
         raise LogFormatError(f"{log.where(index)}: fault_applied event has no fault 'id'")

@@ -4,7 +4,9 @@ A scenario has the sections ``[time]``, ``[law]``, ``[target]``, ``[agents]``,
 ``[disturbance]``, ``[network]`` (read by the emulator's world, ignored by the
 ideal simulator), ``[sim]`` (read by the ideal simulator only) and a
 ``[[faults]]`` timeline.  Every field has a default, so a file names only what
-differs; :data:`SCHEMA` is the list, and ``swarm scenarios --fields`` prints it.
+differs.  Each section is a typed msgspec Struct (:data:`SECTIONS`): a field's
+type carries its constraint (swarm.config: ``Positive``, ``Probability``, ...)
+and its help text, and ``swarm scenarios --fields`` prints them from the types.
 
 Any field can be overridden as ``section.key=value`` (``--set`` on the command
 line); the value is read as TOML (``law.k3=0``, ``agents.positions=[[0,1,0]]``)
@@ -19,12 +21,18 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
+import msgspec
 import numpy as np
+import tomli_w
+from msgspec import Meta
 
+from swarm import config
+from swarm.config import FieldDoc, NonNegative, Positive, Probability, Real, Vec3, Whole, dataclass_fields
 from swarm.expr import ExpressionError, VectorExpression
 from swarm.law import LawParams, LogBarrier
+from world.link import LinkParams
 
 log = logging.getLogger(__name__)
 
@@ -33,82 +41,135 @@ class ScenarioError(ValueError):
     """A scenario file or override is invalid; the message names the field."""
 
 
-# section -> key -> (default, kind, help).  Kinds: float, pos (float > 0), nonneg,
-# prob, int, bool, str, vec3, vec3expr, positions, choice:a|b.
-SCHEMA: dict[str, dict[str, tuple[Any, str, str]]] = {
-    "time": {
-        "duration": (20.0, "pos", "simulated seconds to run"),
-        "control_rate": (50.0, "pos", "agents' control rate in Hz (zero-order hold between ticks)"),
-        "scale": (1.0, "pos", "emulator only: simulated seconds per wall-clock second"),
-        "phase": (
-            "aligned", "choice:aligned|spread|random",
-            "agents' tick phases: aligned (all at k/f), spread (agent i at k/f + (i-1)/(n f)), random (seeded)",
+class Time(msgspec.Struct, forbid_unknown_fields=True):
+    """[time]"""
+
+    duration: Annotated[Positive, Meta(description="simulated seconds to run")] = 20.0
+    control_rate: Annotated[
+        Positive, Meta(description="agents' control rate in Hz (zero-order hold between ticks)")
+    ] = 50.0
+    scale: Annotated[Positive, Meta(description="emulator only: simulated seconds per wall-clock second")] = 1.0
+    phase: Annotated[
+        Literal["aligned", "spread", "random"],
+        Meta(description="agents' tick phases: aligned (all at k/f), spread (agent i at k/f + (i-1)/(n f)), "
+             "random (seeded)"),
+    ] = "aligned"
+    phase_seed: Annotated[Whole, Meta(description="seed of the random tick phases (time.phase = random)")] = 0
+    clock: Annotated[
+        Literal["wall", "virtual"],
+        Meta(description="emulator only: wall (real time, time.scale) or virtual (advanced by the world's grants: "
+             "deterministic, as fast as the machine allows)"),
+    ] = "wall"
+
+
+class Law(msgspec.Struct, forbid_unknown_fields=True):
+    """[law]: the parameters of swarm.law.LawParams and its LogBarrier, and the checks' delta0 and range d."""
+
+    alpha: Annotated[Vec3, Meta(description="normal of the target plane (normalised)")] = (1.0, 0.0, 0.0)
+    rho: Annotated[Positive, Meta(description="circle radius in m")] = 1.0
+    delta0: Annotated[Positive, Meta(description="minimum inter-agent distance in m (for checks and metrics)")] = 0.2
+    d: Annotated[Positive, Meta(description="communication range in m: a_ij = 1 iff ||p_i - p_j|| <= d")] = 0.5
+    delta: Annotated[Positive, Meta(description="barrier radius in pseudo-distance ||phi_i - phi_j||")] = 0.2
+    k0: Annotated[Real, Meta(description="angular speed gain of the circulation")] = 3.0
+    k1: Annotated[Positive, Meta(description="gain towards the target plane")] = 2.0
+    k2: Annotated[Positive, Meta(description="gain towards the circle radius")] = 8.0
+    k3: Annotated[NonNegative, Meta(description="collision-avoidance gain (0 switches it off)")] = 2.0
+    barrier_guard: Annotated[Positive, Meta(description="repulsion saturates below x = delta^2 (1 + guard)")] = 0.25
+    u_max: Annotated[
+        NonNegative, Meta(description="speed limit |u| <= u_max in m/s; 0 = off (the paper's law)")
+    ] = 0.0
+
+
+Vec3Expr = Annotated[
+    tuple[Real | str, Real | str, Real | str], Meta(extra={"expected": "a list of 3 numbers or expression strings"})
+]
+"""A velocity: each component a number or an expression of t (swarm.expr)."""
+
+
+class Target(msgspec.Struct, forbid_unknown_fields=True):
+    """[target]"""
+
+    position: Annotated[Vec3, Meta(description="initial target position in m")] = (0.0, 0.0, 0.0)
+    velocity: Annotated[Vec3Expr, Meta(description="target velocity, numbers or expressions of t")] = ("0", "0", "0")
+    rate: Annotated[Positive, Meta(description="emulator only: target state publish rate in Hz")] = 50.0
+
+
+class Agents(msgspec.Struct, forbid_unknown_fields=True):
+    """[agents]"""
+
+    positions: Annotated[
+        list[Vec3],
+        Meta(
+            description="explicit initial positions [[x,y,z], ...]", extra={"expected": "a list of [x, y, z] positions"}
         ),
-        "phase_seed": (0, "int", "seed of the random tick phases (time.phase = random)"),
-        "clock": (
-            "wall", "choice:wall|virtual",
-            "emulator only: wall (real time, time.scale) or virtual (advanced by the world's grants: "
-            "deterministic, as fast as the machine allows)",
-        ),
-    },
-    "law": {
-        "alpha": ([1.0, 0.0, 0.0], "vec3", "normal of the target plane (normalised)"),
-        "rho": (1.0, "pos", "circle radius in m"),
-        "delta0": (0.2, "pos", "minimum inter-agent distance in m (for checks and metrics)"),
-        "d": (0.5, "pos", "communication range in m: a_ij = 1 iff ||p_i - p_j|| <= d"),
-        "delta": (0.2, "pos", "barrier radius in pseudo-distance ||phi_i - phi_j||"),
-        "k0": (3.0, "float", "angular speed gain of the circulation"),
-        "k1": (2.0, "pos", "gain towards the target plane"),
-        "k2": (8.0, "pos", "gain towards the circle radius"),
-        "k3": (2.0, "nonneg", "collision-avoidance gain (0 switches it off)"),
-        "barrier_guard": (0.25, "pos", "repulsion saturates below x = delta^2 (1 + guard)"),
-        "u_max": (0.0, "nonneg", "speed limit |u| <= u_max in m/s; 0 = off (the paper's law)"),
-    },
-    "target": {
-        "position": ([0.0, 0.0, 0.0], "vec3", "initial target position in m"),
-        "velocity": (["0", "0", "0"], "vec3expr", "target velocity, numbers or expressions of t"),
-        "rate": (50.0, "pos", "emulator only: target state publish rate in Hz"),
-    },
-    "agents": {
-        "positions": ([], "positions", "explicit initial positions [[x,y,z], ...]"),
-        "count": (0, "int", "number of agents placed at random when no positions are given"),
-        "seed": (1, "int", "seed of the random placement"),
-        "spread": (3.0, "pos", "random placement: half-width of the box around the target in m"),
-        "freshness": (0.1, "pos", "emulator only: a neighbour counts if heard within this many s"),
-    },
-    "disturbance": {
-        "velocity": (["0", "0", "0"], "vec3expr", "velocity disturbance u_d added to every agent"),
-        "start": (0.0, "nonneg", "time from which the disturbance applies, in s"),
-    },
-    # Every field but seed and target_* is a world.link.LinkParams field of the same name.
-    "network": {
-        "seed": (0, "int", "seed of the world's random generator (delay and loss): same seed, same network"),
-        "delay": (0.0, "nonneg", "constant one-way delay in s"),
-        "jitter": (0.0, "nonneg", "delay jitter in s (half-width for uniform, std for normal); delays clip at 0"),
-        "jitter_dist": ("uniform", "choice:uniform|normal", "jitter distribution"),
-        "loss": (0.0, "prob", "Bernoulli loss probability per message copy"),
-        "ge_p_gb": (0.0, "prob", "Gilbert-Elliott burst loss: P(good -> bad) per copy; 0 = off"),
-        "ge_p_bg": (0.5, "prob", "Gilbert-Elliott: P(bad -> good) per copy (mean burst = 1/ge_p_bg copies)"),
-        "ge_loss_good": (0.0, "prob", "Gilbert-Elliott: loss probability in the good state"),
-        "ge_loss_bad": (1.0, "prob", "Gilbert-Elliott: loss probability in the bad state"),
-        "range_loss": ("off", "choice:off|log_distance", "distance-dependent loss on top of the hard range d"),
-        "range_d50": (1.0, "pos", "log_distance: distance in m with 50% loss"),
-        "range_n": (2.0, "pos", "log_distance: path-loss exponent (steepness)"),
-        "range_sigma_db": (4.0, "nonneg", "log_distance: shadowing std in dB (0 = hard step at range_d50)"),
-        "reorder": (False, "bool", "allow copies on one link to overtake each other (else FIFO per link)"),
-        "duplicate": (0.0, "prob", "probability that a copy is delivered twice"),
-        "rate_limit": (0.0, "nonneg", "copies per second admitted per directed link; 0 = unlimited"),
-        "rate_burst": (1.0, "pos", "token-bucket depth of the rate limit, in copies"),
-        "target_delay": (0.0, "nonneg", "delay of the target-state link in s"),
-        "target_loss": (0.0, "prob", "loss probability of the target-state link"),
-    },
-    "sim": {
-        "mode": ("continuous", "choice:continuous|sampled", "ideal simulator: continuous ODE or sampled law"),
-        "step": (0.001, "pos", "continuous mode: RK4 step in s"),
-        "record_rate": (100.0, "pos", "samples per second written to the run directory"),
-    },
+    ] = []
+    count: Annotated[Whole, Meta(description="number of agents placed at random when no positions are given")] = 0
+    seed: Annotated[Whole, Meta(description="seed of the random placement")] = 1
+    spread: Annotated[
+        Positive, Meta(description="random placement: half-width of the box around the target in m")
+    ] = 3.0
+    freshness: Annotated[
+        Positive, Meta(description="emulator only: a neighbour counts if heard within this many s")
+    ] = 0.1
+
+
+class Disturbance(msgspec.Struct, forbid_unknown_fields=True):
+    """[disturbance]"""
+
+    velocity: Annotated[Vec3Expr, Meta(description="velocity disturbance u_d added to every agent")] = ("0", "0", "0")
+    start: Annotated[NonNegative, Meta(description="time from which the disturbance applies, in s")] = 0.0
+
+
+# [network]: every field but seed and target_* is a world.link.LinkParams field, with its type, default and help.
+Network: type[msgspec.Struct] = msgspec.defstruct(
+    "Network",
+    [
+        ("seed", Annotated[
+            Whole, Meta(description="seed of the world's random generator (delay and loss): same seed, same network")
+        ], 0),
+        *dataclass_fields(LinkParams),
+        ("target_delay", Annotated[NonNegative, Meta(description="delay of the target-state link in s")], 0.0),
+        ("target_loss", Annotated[Probability, Meta(description="loss probability of the target-state link")], 0.0),
+    ],
+    forbid_unknown_fields=True,
+    module=__name__,
+)
+
+
+class Sim(msgspec.Struct, forbid_unknown_fields=True):
+    """[sim]"""
+
+    mode: Annotated[
+        Literal["continuous", "sampled"], Meta(description="ideal simulator: continuous ODE or sampled law")
+    ] = "continuous"
+    step: Annotated[Positive, Meta(description="continuous mode: RK4 step in s")] = 0.001
+    record_rate: Annotated[Positive, Meta(description="samples per second written to the run directory")] = 100.0
+
+
+class Header(msgspec.Struct, forbid_unknown_fields=True):
+    """The top-level fields (the [[faults]] timeline is read by swarm.faults)."""
+
+    name: Annotated[str, Meta(description="the scenario's name (the prefix of its run directories)")] = ""
+    description: Annotated[str, Meta(description="what the scenario shows, in a sentence")] = ""
+
+
+SECTIONS: dict[str, type[msgspec.Struct]] = {
+    "time": Time,
+    "law": Law,
+    "target": Target,
+    "agents": Agents,
+    "disturbance": Disturbance,
+    "network": Network,
+    "sim": Sim,
 }
-TOP_LEVEL = {"name": ("", "str", ""), "description": ("", "str", "")}
+"""Each section's typed definition: field names, types with their constraints, defaults and help."""
+_FIELDS = {section: [f.name for f in msgspec.structs.fields(struct)] for section, struct in SECTIONS.items()}
+_HEADER = {f.name: f.type for f in msgspec.structs.fields(Header)}
+
+
+def field_docs() -> dict[str, list[FieldDoc]]:
+    """Every field, section by section ("" for the top level), from the types: for ``swarm scenarios --fields``."""
+    return {"": config.field_docs(Header)} | {section: config.field_docs(s) for section, s in SECTIONS.items()}
 
 
 @dataclass(frozen=True)
@@ -216,7 +277,7 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
         if not sep or "." not in dotted:
             raise ScenarioError(f"override {item!r}: expected section.key=value, e.g. law.k3=0")
         section, key = dotted.split(".", 1)
-        if section not in SCHEMA or key not in SCHEMA[section]:
+        if key not in _FIELDS.get(section, ()):
             raise ScenarioError(f"override {item!r}: unknown field {dotted!r}{_suggest(section, key)}")
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
@@ -230,35 +291,34 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
 
 
 def _suggest(section: str, key: str) -> str:
-    if section not in SCHEMA:
-        return f" (sections: {', '.join(SCHEMA)})"
-    return f" (fields of [{section}]: {', '.join(SCHEMA[section])})"
+    if section not in _FIELDS:
+        return f" (sections: {', '.join(_FIELDS)})"
+    return f" (fields of [{section}]: {', '.join(_FIELDS[section])})"
 
 
 def from_dict(raw: dict[str, Any]) -> Scenario:
     """Validate a scenario table, fill defaults, and build the :class:`Scenario`."""
     resolved: dict[str, Any] = {}
     for key, value in raw.items():
-        if key in TOP_LEVEL:
-            if not isinstance(value, str):
-                raise ScenarioError(f"field {key!r}: expected a string, got {value!r}")
-            resolved[key] = value
+        if key in _HEADER:
+            resolved[key] = config.check(key, value, _HEADER[key], error=ScenarioError)
         elif key == "faults":
             resolved[key] = value  # validated below, once the number of agents is known
-        elif key not in SCHEMA:
+        elif key not in _FIELDS:
             raise ScenarioError(f"unknown section [{key}]{_suggest(key, '')}")
         elif not isinstance(value, dict):
             raise ScenarioError(f"[{key}] must be a table, got {value!r}")
-    for section, fields in SCHEMA.items():
+    for section, struct in SECTIONS.items():
         given = raw.get(section, {})
         for key in given:
-            if key not in fields:
+            if key not in _FIELDS[section]:
                 raise ScenarioError(f"unknown field '{section}.{key}'{_suggest(section, key)}")
-        resolved[section] = {
-            key: _check(f"{section}.{key}", given.get(key, default), kind) for key, (default, kind, _) in fields.items()
-        }
+        # The typed section, back as plain data (arrays as lists): what `raw` holds and scenario.toml records.
+        resolved[section] = config.to_table(config.convert(section, given, struct, error=ScenarioError))
     resolved.setdefault("name", "")
     resolved.setdefault("description", "")
+    if "faults" in resolved:  # the timeline after the sections, as files have it
+        resolved["faults"] = resolved.pop("faults")
 
     lw = resolved["law"]
     try:
@@ -280,7 +340,6 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
         raise ScenarioError(
             f"law.delta0 ({resolved['law']['delta0']}) must be below the range law.d ({resolved['law']['d']})"
         )
-    _check_network(resolved["network"])
     positions = _initial_positions(resolved, law)
     from swarm.faults import FaultError, timeline
 
@@ -307,70 +366,6 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
 def link_fields(network: dict[str, Any]) -> dict[str, Any]:
     """The [network] fields that are world.link.LinkParams fields."""
     return {k: v for k, v in network.items() if k != "seed" and not k.startswith("target_")}
-
-
-def _check_network(network: dict[str, Any]) -> None:
-    from world.link import LinkParams  # the world owns the link model; validate with it
-
-    try:
-        LinkParams(**link_fields(network))
-    except (TypeError, ValueError) as exc:
-        raise ScenarioError(str(exc).replace("link.", "network.")) from None
-
-
-def _check(field: str, value: Any, kind: str) -> Any:
-    def fail(expected: str) -> ScenarioError:
-        return ScenarioError(f"field {field!r}: expected {expected}, got {value!r}")
-
-    def number(v: Any) -> float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
-            raise fail("a finite number")
-        return float(v)
-
-    if kind == "float":
-        return number(value)
-    if kind in ("pos", "nonneg", "prob"):
-        v = number(value)
-        if kind == "pos" and v <= 0:
-            raise fail("a number > 0")
-        if kind == "nonneg" and v < 0:
-            raise fail("a number >= 0")
-        if kind == "prob" and not 0 <= v <= 1:
-            raise fail("a probability in [0, 1]")
-        return v
-    if kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-            raise fail("a whole number >= 0")
-        return value
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise fail("true or false")
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise fail("a string")
-        return value
-    if kind.startswith("choice:"):
-        options = kind[7:].split("|")
-        if value not in options:
-            raise fail(f"one of {', '.join(options)}")
-        return value
-    if kind == "vec3":
-        if not isinstance(value, list) or len(value) != 3:
-            raise fail("a list of 3 numbers")
-        return [number(v) for v in value]
-    if kind == "vec3expr":
-        if not isinstance(value, list) or len(value) != 3:
-            raise fail("a list of 3 numbers or expression strings")
-        for v in value:
-            if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-                raise fail("a list of 3 numbers or expression strings")
-        return [v if isinstance(v, str) else float(v) for v in value]
-    if kind == "positions":
-        if not isinstance(value, list) or not all(isinstance(p, list) and len(p) == 3 for p in value):
-            raise fail("a list of [x, y, z] positions")
-        return [[number(v) for v in p] for p in value]
-    raise AssertionError(f"unknown kind {kind}")
 
 
 def _initial_positions(resolved: dict[str, Any], law: LawParams) -> np.ndarray:
@@ -463,43 +458,6 @@ def assumption_warnings(scenario: Scenario) -> list[str]:
     return warnings
 
 
-_TOML_ESCAPES = {'"': '\\"', "\\": "\\\\", "\b": "\\b", "\t": "\\t", "\n": "\\n", "\f": "\\f", "\r": "\\r"}
-
-
-def _toml_string(s: str) -> str:
-    """A TOML basic string: quotes, backslashes and control characters escaped
-    (a raw newline, say from a multi-line description, is not allowed in one)."""
-    out = []
-    for c in s:
-        if c in _TOML_ESCAPES:
-            out.append(_TOML_ESCAPES[c])
-        elif ord(c) < 0x20 or ord(c) == 0x7F:
-            out.append(f"\\u{ord(c):04x}")
-        else:
-            out.append(c)
-    return '"' + "".join(out) + '"'
-
-
 def dumps_toml(table: dict[str, Any]) -> str:
-    """Write a scenario table as TOML (the subset scenarios use)."""
-
-    def value(v: Any) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, (int, float)):
-            return repr(v)
-        if isinstance(v, str):
-            return _toml_string(v)
-        if isinstance(v, list):
-            return "[" + ", ".join(value(x) for x in v) + "]"
-        raise TypeError(f"cannot write {v!r} as TOML")
-
-    lines = [f"{k} = {value(v)}" for k, v in table.items() if not isinstance(v, (dict, list)) or k == "name"]
-    for section, fields in table.items():
-        if isinstance(fields, dict):
-            lines.append(f"\n[{section}]")
-            lines.extend(f"{k} = {value(v)}" for k, v in fields.items())
-    for item in table.get("faults", []) or []:
-        lines.append("\n[[faults]]")
-        lines.extend(f"{k} = {value(v)}" for k, v in item.items())
-    return "\n".join(lines) + "\n"
+    """A scenario table as TOML, written by tomli-w (arrays one item a line, [[faults]] inline when short)."""
+    return tomli_w.dumps(table)

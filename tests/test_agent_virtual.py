@@ -100,3 +100,38 @@ def test_copies_are_taken_in_at_the_grant_after_them(agent: AgentProcess) -> Non
     records = [r for r in iter_jsonl(agent.node.run.agent_log(1)) if r.get("kind") == "tick"]
     assert [(r["t"], r["nbrs"], r["rx"]) for r in records] == [(0.0, [2], [[2, 0, 0.0, 0.0]])]
     assert [m.src for m in agent.pending] == [3]
+
+
+def test_fault_requests_are_answered_by_the_loop_and_the_agent_alone_times_them(agent: AgentProcess) -> None:
+    """Requests come typed (swarm.fault_codec), are answered on the loop's thread between grants,
+    each kind applied by its effect; a fault's time over, the agent clears it on its own."""
+    from swarm import fault_codec as C
+    from swarm import faults as F
+
+    clock = agent.node.clock = VirtualClock()
+    clock.t = 1.0
+    loop = threading.Thread(target=agent._virtual_loop)
+    loop.start()
+    try:
+        slow = F.from_dict({"kind": "slow", "agent": 1, "rate": 10, "for": 0.5, "id": "f1"})
+        disturb = F.from_dict({"kind": "disturb", "velocity": [0, 0.3, 0], "id": "f2"})
+        assert agent._on_fault(C.Apply(slow)) == C.Ack(1.0, "slow rate=10 on agent 1 for 0.5 s")
+        assert agent._on_fault(C.Apply(disturb)) == C.Ack(1.0, "disturb velocity=[0,0.3,0] on all agents")
+        assert agent.rate == 10.0 and len(agent.core.extra_disturbances) == 1
+        assert agent._on_fault(C.ListFaults()) == C.Active((C.ActiveFault(slow, 1.0), C.ActiveFault(disturb, 1.0)))
+        with pytest.raises(F.FaultError, match=r"^agent 1 cannot apply loss$"):
+            agent._on_fault(C.Apply(F.from_dict({"kind": "loss", "p": 0.1, "id": "f3"})))
+        with pytest.raises(F.FaultError, match=r"^agent 1 has no active fault 'f9'$"):
+            agent._on_fault(C.Clear("f9"))
+        assert agent._on_fault(C.Clear("f2")) == C.Ack(1.0)
+        agent._clear_due(1.49, 1.49)
+        assert agent.rate == 10.0
+        agent._clear_due(1.5, 1.5)
+        assert agent.rate == 50.0 and agent.core.extra_disturbances == [] and agent.faults == {}
+    finally:
+        agent.node.stop("test over")
+        loop.join(10)
+    agent.node.flush()
+    events = [(r["event"], r["id"], r.get("why")) for r in iter_jsonl(agent.node.run.agent_log(1)) if r["kind"] == "event"]
+    assert events == [("fault_applied", "f1", None), ("fault_applied", "f2", None), ("fault_cleared", "f2", "requested"),
+                      ("fault_cleared", "f1", "duration over")]

@@ -44,7 +44,7 @@ LINKS = tuple((i, j) for i in AGENTS for j in AGENTS if i != j)
 # On a line: pairwise distances 1, 3, 6, 2, 5, 3 m, so a range fault changes who hears whom.
 POSITIONS = {1: (0.0, 0.0, 0.0), 2: (1.0, 0.0, 0.0), 3: (3.0, 0.0, 0.0), 4: (6.0, 0.0, 0.0)}
 BASE_RANGE = 4.0
-NETWORK_KINDS = [k for k, (owner, _, _) in F.KINDS.items() if owner == "world"]
+NETWORK_KINDS = [name for name, kind in F.KINDS.items() if kind.owner == "world"]
 
 # The scenario's [network] base: a perfect one, and one where every fault field has a non-default value.
 BASES = [
@@ -161,7 +161,7 @@ def scopes(draw: st.DrawFn, allowed: set[str]) -> dict[str, Any]:
 def network_faults(draw: st.DrawFn) -> dict[str, Any]:
     """A fault table as the launcher sends it (validated by the vocabulary before use)."""
     kind = draw(st.sampled_from(NETWORK_KINDS))
-    raw: dict[str, Any] = {"kind": kind, **draw(scopes(F.KINDS[kind][2]))}
+    raw: dict[str, Any] = {"kind": kind, **draw(scopes(set(F.KINDS[kind].scopes)))}
     if kind in ("loss", "duplicate", "target-loss"):
         raw["p"] = draw(PROB)
     elif kind == "burst":

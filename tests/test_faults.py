@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from swarm import fault_codec as C
 from swarm import faults as F
 from swarm.fault_control import FaultControl
 from swarm.messages import PhiMsg, TargetMsg, encode
@@ -91,8 +92,8 @@ def _minimal(kind: str) -> dict[str, Any]:
     """The fewest fields that make a valid fault of ``kind``."""
     values = {"p": 0.1, "p_gb": 0.1, "delay": 0.1, "limit": 5, "d": 1.0, "groups": [[1], [2]], "rate": 10,
               "offset": 0.5, "velocity": [0, 0, 0]}
-    raw: dict[str, Any] = {name: values[name] for name, _, default in F.KINDS[kind][1] if default is F.REQUIRED}
-    if F.KINDS[kind][2] == {"agent"}:
+    raw: dict[str, Any] = {f.name: values[f.name] for f in F.KINDS[kind].fields if f.required}
+    if F.KINDS[kind].scopes == {"agent"}:
         raw["agent"] = 1
     if kind == "pause":
         raw["for"] = 1.0
@@ -649,23 +650,40 @@ class FakeProcesses:
 
 
 class Control(FaultControl):
-    """FaultControl whose owners answer from a table instead of over Zenoh."""
+    """FaultControl whose owners are modelled here instead of over Zenoh: each holds what it
+    applied until it is asked to clear it or its time is over (the owner alone times a fault)."""
 
     refuse: set[str]
-    asked: list[tuple[str, dict[str, Any]]]
+    asked: list[tuple[str, dict[str, Any]]]  # (owner, request as sent on the wire)
+    held: dict[str, dict[str, tuple[F.Fault, float]]]  # owner -> id -> (fault, applied at)
 
-    def _ask(self, owner: str, request: dict[str, Any]) -> dict[str, Any]:
-        self.asked.append((owner, request))
-        if owner in self.refuse and request["op"] == "apply":
-            raise F.FaultError(f"{owner}: refused")
-        return {"ok": True}
+    def _asking(self, owner: str, request: C.Request, expect: type[Any]) -> Any:
+        self.asked.append((owner, C.to_json(request)))
+        held, now = self.held.setdefault(owner, {}), self.now()
+        for ident, (fault, t) in list(held.items()):
+            if fault.duration is not None and now >= t + fault.duration:
+                del held[ident]
+
+        def reply() -> C.Reply:
+            match request:
+                case C.Apply(fault) if owner in self.refuse:
+                    raise F.FaultError(f"{owner}: refused")
+                case C.Apply(fault):
+                    held[fault.id] = (fault, now)
+                case C.Clear(ident):
+                    held.pop(ident, None)
+                case C.ListFaults():
+                    return C.Active(tuple(C.ActiveFault(f, t) for f, t in held.values()))
+            return C.Ack(now)
+
+        return reply
 
 
 def control(timeline: list[F.Fault] | None = None) -> tuple[Control, FakeProcesses, list[tuple[str, dict[str, Any]]], list[float]]:
     procs, events, clock = FakeProcesses(), [], [0.0]
     fc = Control(None, None, 3, procs, now=lambda: clock[0], event=lambda what, **kw: events.append((what, kw)),  # type: ignore[arg-type]
                  timeline=timeline or [])
-    fc.refuse, fc.asked = set(), []
+    fc.refuse, fc.asked, fc.held = set(), [], {}
     return fc, procs, events, clock
 
 
@@ -719,6 +737,82 @@ def test_control_release_resumes_paused_agents() -> None:
     fc.handle({"fault": {"kind": "pause", "agent": 1, "for": 100}})
     fc.release()
     assert procs.calls == [("pause", 1), ("resume", 1)] and events[-1][1]["why"] == "run ended"
+
+
+def test_control_learns_of_an_owners_clear_from_the_owner() -> None:
+    """Only the owner times a fault: the launcher never forgets one on its own clock; it asks the
+    owners what they still hold when it needs to know (list, clear)."""
+    fc, _, events, clock = control()
+    clock[0] = 1.5
+    fc.handle({"fault": {"kind": "loss", "p": 0.3, "for": 2}})
+    clock[0] = 10.0
+    fc.tick()
+    assert list(fc.active) == ["f1"] and fc.asked[-1][1]["op"] == "apply"  # not timed here
+    fc.held["world"]["f1"] = (fc.held["world"]["f1"][0], 9.0)  # a world whose clock is behind still holds it
+    assert [f["id"] for f in fc.handle({"op": "list"})["active"]] == ["f1"]
+    assert fc.asked[-1] == ("world", {"op": "list"})
+    fc.held["world"].clear()  # it cleared it (and logged fault_cleared)
+    assert fc.handle({"op": "list"}) == {"ok": True, "active": []}
+    assert fc.handle({"op": "clear", "id": "f1"}) == {"ok": False, "error": "no active fault 'f1' (active: none)"}
+    assert events == []
+
+
+def test_control_forgets_a_killed_agents_faults_and_does_not_ask_a_paused_one() -> None:
+    fc, _, _, _ = control()
+    fc.handle({"fault": {"kind": "disturb", "velocity": [0, 1, 0]}})  # f1 on agents 1, 2, 3
+    fc.handle({"fault": {"kind": "kill", "agent": 2}})
+    fc.handle({"fault": {"kind": "pause", "agent": 3, "for": 5}})  # f3: agent 3 cannot answer while stopped
+    fc.asked.clear()
+    assert [f["id"] for f in fc.handle({"op": "list"})["active"]] == ["f1", "f3"]
+    assert fc.asked == [("agent/1", {"op": "list"})]
+    assert fc.handle({"op": "clear", "id": "f1"}) == {"ok": True, "cleared": ["f1"]}
+    assert fc.asked[-2:] == [("agent/1", {"op": "clear", "id": "f1"}), ("agent/3", {"op": "clear", "id": "f1"})]
+
+
+def test_control_in_virtual_time_a_pause_is_the_worlds() -> None:
+    fc, procs, events, clock = control()
+    fc.virtual = True
+    clock[0] = 4.0
+    reply = fc.handle({"fault": {"kind": "pause", "agent": 1, "for": 1.0}})
+    assert reply["by"] == ["world"] and procs.calls == []
+    assert fc.asked == [("world", {"op": "apply", "fault": {"kind": "pause", "agent": 1, "for": 1.0, "id": "f1"}})]
+    clock[0] = 5.0
+    fc.tick()
+    fc.release()  # not the launcher's to end, nor to log
+    assert events == [] and procs.calls == [] and list(fc.active) == ["f1"]
+    assert fc.handle({"op": "list"}) == {"ok": True, "active": []}  # the world ended it
+
+
+def test_every_kind_is_applied_by_its_owner() -> None:
+    """Each owner has an entry for the effect of every kind it owns (and for nothing else)."""
+    from agent.process import EFFECTS as AGENT
+    from world.faults import EFFECTS as WORLD
+
+    launcher = control()[0]._effects()
+    by_owner: dict[str, set[str]] = {"world": set(), "launcher": set(), "agent": set()}
+    for kind in F.KINDS.values():
+        by_owner[kind.owner].add(kind.effect)
+        if kind.virtual_owner is not None:
+            assert (kind.virtual_owner, kind.effect) == ("world", "pause")  # World._pause
+    assert by_owner == {"world": set(WORLD), "launcher": set(launcher), "agent": set(AGENT)}
+    for kind in F.KINDS.values():
+        assert bool(kind.link) == (kind.effect == "link"), kind.name
+        assert set(kind.accounting) <= {"duplicates", "clock_offset"}
+        assert set(kind.accounting.values()) <= set(kind.field_names)
+        assert all(isinstance(v, bool) or v in kind.field_names for v in kind.link.values()), kind.name
+
+
+def test_the_tables_are_made_from_the_definitions() -> None:
+    """The README's table, this module's docstring and ``swarm fault --help`` show KINDS."""
+    from swarm import cli
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text(encoding="utf-8")
+    assert F.markdown_table() in readme
+    assert F.text_table("    ") in (F.__doc__ or "")
+    fault_parser = cli.build_parser()._subparsers._group_actions[0].choices["fault"]  # type: ignore[union-attr]
+    assert F.text_table() in (fault_parser.epilog or "")
+    for kind in F.KINDS.values():
+        assert f"| `{kind.name}` |" in readme and kind.help.replace("`", "") in F.text_table()
 
 
 def test_control_timeline_applies_when_due() -> None:

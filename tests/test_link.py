@@ -327,14 +327,14 @@ def test_target_link() -> None:
     ],
 )
 def test_bad_params_name_the_field(field: str, value: object) -> None:
-    with pytest.raises(ValueError, match=rf"^link\.{field} "):
+    with pytest.raises(ValueError, match=rf"^field 'link\.{field}': expected "):
         LinkParams(**{field: value})
 
 
 def test_error_message_example() -> None:
     with pytest.raises(ValueError) as info:
         LinkParams(loss=1.5)
-    assert str(info.value) == "link.loss must be in [0, 1], got 1.5"
+    assert str(info.value) == "field 'link.loss': expected a probability in [0, 1], got 1.5"
 
 
 def test_bad_overrides() -> None:

@@ -811,7 +811,7 @@ def test_shadowing_of_one_db_is_drawn() -> None:
 @pytest.mark.parametrize("name", [n for n in FIELDS if isinstance(getattr(LinkParams(), n), float)])
 def test_every_number_field_names_itself(name: str) -> None:
     for bad in ("x", True, math.nan, math.inf, -math.inf):
-        with pytest.raises(ValueError, match=rf"^link\.{name} must be "):
+        with pytest.raises(ValueError, match=rf"^field 'link\.{name}': expected "):
             LinkParams(**{name: bad})
 
 

@@ -8,11 +8,13 @@ import logging
 import math
 from pathlib import Path
 
+import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from swarm import config
 from swarm import scenario as S
 from swarm.law import bearing
 
@@ -67,21 +69,25 @@ def test_paper_case2_is_the_papers_second_case() -> None:
 
 def test_a_file_names_only_what_differs(tmp_path: Path) -> None:
     sc = S.load(write(tmp_path, MINIMAL))
-    for section, fields in S.SCHEMA.items():
-        for key, (default, _, _) in fields.items():
-            if (section, key) not in {("agents", "positions"), ("agents", "count")}:
-                assert sc.raw[section][key] == default, f"{section}.{key}"
+    for section, docs in S.field_docs().items():
+        for doc in docs:
+            if section and (section, doc.name) not in {("agents", "positions"), ("agents", "count")}:
+                assert sc.raw[section][doc.name] == doc.default, f"{section}.{doc.name}"
     assert sc.raw["agents"]["count"] == 2
     assert sc.name == "" and sc.description == ""
     assert sc.law.u_max is None  # u_max = 0 means off: the paper's law
 
 
-def test_every_schema_field_has_help_and_a_valid_default() -> None:
-    for section, fields in S.SCHEMA.items():
-        for key, (default, kind, text) in fields.items():
-            assert text, f"{section}.{key} has no help"
-            if kind != "positions":
-                assert S._check(f"{section}.{key}", default, kind) == default
+def test_every_field_has_help_and_a_valid_default() -> None:
+    for section, docs in S.field_docs().items():
+        for doc in docs:
+            assert doc.help, f"{section}.{doc.name} has no help"
+            assert doc.expected, f"{section}.{doc.name} says nothing of what it expects"
+    for section, struct in S.SECTIONS.items():
+        defaults = config.to_table(struct())
+        assert config.to_table(config.convert(section, defaults, struct)) == defaults
+        for f in msgspec.structs.fields(struct):
+            config.check(f"{section}.{f.name}", defaults[f.name], f.type)
 
 
 # --------------------------------------------------------------------------
@@ -132,7 +138,7 @@ def test_the_later_override_wins() -> None:
         ("law.k1=true", ["law.k1", "finite number"]),
         ("law.k1=nan", ["law.k1", "finite number"]),
         ("law.rho=0", ["law.rho", "> 0"]),
-        ("law.alpha=[1, 0]", ["law.alpha", "3 numbers"]),
+        ("law.alpha=[1, 0]", ["law.alpha", "3 finite numbers"]),
         ("law.alpha=[0, 0, 0]", ["law.alpha", "non-zero"]),
         ("law.delta0=0.6", ["law.delta0", "law.d"]),
         ("network.loss=1.5", ["network.loss", "probability"]),

@@ -163,9 +163,10 @@ def test_scenarios_lists_the_builtins(capsys: pytest.CaptureFixture[str]) -> Non
     out = capsys.readouterr().out
     for name in scenario.builtin_names():
         assert name in out
-    for section, fields in scenario.SCHEMA.items():
-        assert f"[{section}]" in out
-        assert all(key in out for key in fields)
+    for section, docs in scenario.field_docs().items():
+        assert f"[{section}]" in out or not section
+        for doc in docs:  # each field with its type's constraint and its help text
+            assert any(doc.name in line and doc.expected in line and doc.help in line for line in out.splitlines())
 
 
 def test_scenarios_show_prints_toml_that_loads_back(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -29,10 +29,11 @@ import zenoh
 
 from swarm import messages as M
 from swarm import rundir
-from swarm.clock import FakeWall, SimClock
+from swarm.clock import FakeWall, SimClock, VirtualClock
 from swarm.node import Node
 from swarm.scenario import load
 from swarm.transport import TransportOptions
+from swarm.virtual import next_grid_tick
 from world import process
 from world.link import LinkParams
 from world.process import World, link_model_for
@@ -495,7 +496,7 @@ def test_bad_fault_requests_are_answered_not_raised(rig: Rig) -> None:
     reply = rig.fault({"op": "apply", "fault": {"kind": "loss", "p": 0.5, "agent": 4, "id": "f1"}})
     assert reply == {"ok": False, "error": "fault.agent: no agent 4 (agents are 1..3)"}
     assert rig.fault({"op": "clear", "id": "f9"}) == {"ok": False, "error": "no active network fault 'f9' (active: none)"}
-    assert rig.fault({"op": "clear"})["error"].startswith("no active network fault 'None'")
+    assert rig.fault({"op": "clear"})["error"] == "clear request: field 'id': expected a fault id such as 'f3', got None"
     assert rig.fault({"fault": {"kind": "kill", "agent": 1, "id": "k"}})["error"] == "kill is not a network fault"
     assert rig.events("fault_applied") == rig.events("fault_cleared") == []
     assert rig.fault({"fault": {"kind": "loss", "p": 0.5, "id": "f1"}})["ok"]  # "apply" is the default op
@@ -590,6 +591,40 @@ def test_copies_due_by_the_end_of_the_grace_are_delivered(tmp_path: Path, monkey
     assert r.inbox.waits[-3:] == [0.0625, 0.0625, process.QUIET / 2]
     [in_flight] = r.records("in_flight")
     assert (in_flight["type"], in_flight["src"], in_flight["seq"], in_flight["dst"]) == ("phi", [2], [2], [3])
+
+
+def test_in_virtual_time_a_pause_is_the_worlds_to_apply_end_and_log(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """No grants for the pause's length; cleared early, the agent ticks again from its next grid
+    tick; its time over, the world clears it itself (the launcher only learns of it)."""
+    r = make_rig(tmp_path, monkeypatch, "time.clock=virtual")
+    clock = VirtualClock()
+    r.node.clock, r.node.virtual = clock, True  # type: ignore[assignment]
+    monkeypatch.setattr(r.node, "watch_liveliness", lambda key, callback: None)  # (no tokens here)
+    r.world._setup()
+    driver = r.world.virtual
+    period, phase = driver.period, driver.phases[1]
+    clock.t = 0.5
+    reply = r.fault({"op": "apply", "fault": {"kind": "pause", "agent": 1, "for": 1.0, "id": "p1"}})
+    assert reply == {"ok": True, "t": 0.5, "applied": "pause on agent 1 for 1 s"}
+    assert driver.next_tick[1] == pytest.approx(math.ceil((1.5 - phase) / period - 1e-9) * period + phase)
+    assert [f["id"] for f in r.fault({"op": "list"})["active"]] == ["p1"]
+    clock.t = 0.7
+    assert r.fault({"op": "clear", "id": "p1"})["ok"]
+    assert driver.next_tick[1] == pytest.approx(next_grid_tick(0.7, period, phase))
+    r.fault({"op": "apply", "fault": {"kind": "pause", "agent": 1, "for": 1.0, "id": "p2"}})
+    r.world._clear_due(1.69)
+    assert r.fault({"op": "list"})["active"][0]["id"] == "p2"
+    r.world._clear_due(1.7)
+    assert r.fault({"op": "list"}) == {"ok": True, "active": []}
+    assert [(e["id"], e["why"]) for e in r.events("fault_cleared")] == [("p1", "requested"), ("p2", "duration over")]
+    assert [e["id"] for e in r.events("fault_applied")] == ["p1", "p2"]
+    assert r.fault({"op": "release", "t": 2.0}) == {"ok": True, "t": 0.7} and driver.released == 2.0
+
+
+def test_on_the_wall_clock_a_pause_is_not_the_worlds(rig: Rig) -> None:
+    reply = rig.fault({"op": "apply", "fault": {"kind": "pause", "agent": 1, "for": 1.0, "id": "p1"}})
+    assert reply == {"ok": False, "error": "pause is not a network fault"}
+    assert rig.fault({"op": "release", "t": 1.0}) == {"ok": False, "error": "unknown op 'release' (apply, clear, list)"}
 
 
 def test_a_fault_is_cleared_when_its_duration_is_over(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -9,11 +9,17 @@ others imply.  The most specific scope wins per field (link over agent over
 all links, as :class:`world.link.LinkModel` resolves them).  Partitions and
 isolations all hold at once: a copy is cut if any of them separates its two
 ends.  Of several range faults, the last applied holds.
+
+What a fault does is its kind's (:data:`swarm.faults.KINDS`): :data:`EFFECTS`
+has one entry per effect a network kind names, and a link fault's fields
+come from its kind's ``link`` map.  The world alone clears its faults when
+their time is over (:meth:`NetworkFaults.due`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 from swarm.faults import Fault, FaultError
@@ -22,22 +28,8 @@ from world.relay import Relay
 
 
 def link_override(fault: Fault) -> dict[str, Any]:
-    """The LinkParams fields a network fault sets."""
-    p = fault.params
-    kind = fault.kind.removeprefix("target-")
-    if kind == "loss":
-        return {"loss": p["p"]}
-    if kind == "burst":
-        return {"ge_p_gb": p["p_gb"], "ge_p_bg": p["p_bg"], "ge_loss_bad": p["loss_bad"], "ge_loss_good": p["loss_good"]}
-    if kind == "delay":
-        return {"delay": p["delay"], "jitter": p["jitter"], **({"jitter_dist": p["dist"]} if "dist" in p else {})}
-    if kind == "duplicate":
-        return {"duplicate": p["p"]}
-    if kind == "reorder":
-        return {"reorder": True}
-    if kind == "rate":
-        return {"rate_limit": p["limit"], "rate_burst": p["burst"]}
-    return {}
+    """The LinkParams fields a network fault sets (its kind's ``link``: swarm.faults.KINDS)."""
+    return fault.spec.link_fields(fault.params)
 
 
 @dataclass
@@ -59,7 +51,7 @@ class NetworkFaults:
         self.active: dict[str, Active] = {}
 
     def apply(self, fault: Fault, now: float) -> None:
-        if fault.owner != "world":
+        if fault.owner != "world" or fault.spec.effect not in EFFECTS:
             raise FaultError(f"{fault.kind} is not a network fault")
         if not fault.id:
             raise FaultError("a fault needs an id to be applied")
@@ -84,31 +76,12 @@ class NetworkFaults:
         return min(times) if times else None
 
     def _configure(self) -> None:
+        plan = _Plan(self.base_range)
+        for a in self.active.values():
+            EFFECTS[a.fault.spec.effect](plan, a.fault)
         model = self.relay.link_model
         model.clear_overrides()
-        merged: dict[tuple[str, Any], dict[str, Any]] = {}
-        comm_range = self.base_range
-        partitions: list[dict[int, int]] = []  # each: agent -> group index
-        blackout_all = False
-        blackout: set[int] = set()
-        for a in self.active.values():
-            f = a.fault
-            if f.kind == "range":
-                comm_range = f.params["d"]
-            elif f.kind == "partition":
-                partitions.append({a: k for k, g in enumerate(f.params["groups"]) for a in g})
-            elif f.kind == "isolate":
-                partitions.append({f.agent: 0})  # type: ignore[dict-item]
-            elif f.kind == "target-blackout":
-                if f.agent is None:
-                    blackout_all = True
-                else:
-                    blackout.add(f.agent)
-            else:
-                target = f.kind.startswith("target-")
-                slot = ("target", f.agent) if target else (f.scope, f.link or f.agent)
-                merged.setdefault(slot, {}).update(link_override(f))
-        for (scope, where), fields in merged.items():
+        for (scope, where), fields in plan.merged.items():
             if scope == "target":
                 if where is None:
                     model.set_target(fields)
@@ -120,16 +93,54 @@ class NetworkFaults:
                 model.set_agent(where, fields)
             else:
                 model.set_link(where[0], where[1], fields)
-        self.relay.comm_range = comm_range
+        self.relay.comm_range = plan.comm_range
+        partitions, blackout = plan.partitions, plan.blackout
 
         def blocked(src: Node, dst: int) -> str | None:
             if src == "target":
-                return "blackout" if blackout_all or dst in blackout else None
+                return blackout.get(None) or blackout.get(dst)
             # Every active partition cuts the links between its groups; the agents
             # a partition does not name form one more group of their own.
-            for group_of in partitions:
+            for group_of, reason in partitions:
                 if group_of.get(src, -1) != group_of.get(dst, -1):  # type: ignore[arg-type]
-                    return "partition"
+                    return reason
             return None
 
-        self.relay.blocked = blocked if (partitions or blackout_all or blackout) else None
+        self.relay.blocked = blocked if (partitions or blackout) else None
+
+
+@dataclass
+class _Plan:
+    """What the active faults make of the relay, gathered in the order they were applied."""
+
+    comm_range: float
+    merged: dict[tuple[str, Any], dict[str, Any]] = field(default_factory=dict)  # link-model fields per scope
+    partitions: list[tuple[dict[int, int], str]] = field(default_factory=list)  # (agent -> group, drop reason)
+    blackout: dict[int | None, str] = field(default_factory=dict)  # agent (None: every one) -> drop reason
+
+
+def _link(plan: _Plan, f: Fault) -> None:
+    slot = ("target", f.agent) if f.spec.target_link else (f.scope, f.link or f.agent)
+    plan.merged.setdefault(slot, {}).update(link_override(f))
+
+
+def _range(plan: _Plan, f: Fault) -> None:
+    plan.comm_range = f.params["d"]  # the last applied holds
+
+
+def _partition(plan: _Plan, f: Fault) -> None:
+    plan.partitions.append(({a: k for k, g in enumerate(f.params["groups"]) for a in g}, f.spec.drops or f.kind))
+
+
+def _isolate(plan: _Plan, f: Fault) -> None:
+    plan.partitions.append(({f.agent: 0}, f.spec.drops or f.kind))  # type: ignore[dict-item]
+
+
+def _blackout(plan: _Plan, f: Fault) -> None:
+    plan.blackout[f.agent] = f.spec.drops or f.kind
+
+
+EFFECTS: dict[str, Callable[[_Plan, Fault], None]] = {
+    "link": _link, "range": _range, "partition": _partition, "isolate": _isolate, "blackout": _blackout,
+}
+"""How the world applies the effect of each network kind (swarm.faults.Kind.effect)."""

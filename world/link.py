@@ -37,9 +37,12 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Final, Literal, TypeAlias
+from typing import Annotated, Final, Literal, TypeAlias
 
 import numpy as np
+from msgspec import Meta
+
+from swarm.config import FLOAT_MAX, NonNegative, Positive, Probability, check_fields
 
 __all__ = [
     "DropReason",
@@ -54,48 +57,9 @@ Node: TypeAlias = int | str
 
 DropReason: TypeAlias = Literal["loss", "burst", "range_loss", "rate"]
 
-_JITTER_DISTS: Final = ("uniform", "normal")
-_RANGE_MODELS: Final = ("off", "log_distance")
 # Tokens are compared with this slack so that a sender running at exactly
 # the rate limit is not dropped by floating-point rounding of dt * rate.
 _TOKEN_EPS: Final = 1e-9
-
-
-def _number(name: str, value: object) -> float:
-    # bool is an int in Python, but `loss=True` is a mistake, not 1.0.
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"link.{name} must be a number, got {value!r}")
-    f = float(value)
-    if math.isnan(f):
-        raise ValueError(f"link.{name} must be a number, got nan")
-    return f
-
-
-def _probability(name: str, value: object) -> float:
-    f = _number(name, value)
-    if not 0.0 <= f <= 1.0:
-        raise ValueError(f"link.{name} must be in [0, 1], got {value!r}")
-    return f
-
-
-def _nonnegative(name: str, value: object) -> float:
-    f = _number(name, value)
-    if not 0.0 <= f < math.inf:
-        raise ValueError(f"link.{name} must be finite and >= 0, got {value!r}")
-    return f
-
-
-def _positive(name: str, value: object) -> float:
-    f = _number(name, value)
-    if not 0.0 < f < math.inf:
-        raise ValueError(f"link.{name} must be finite and > 0, got {value!r}")
-    return f
-
-
-def _choice(name: str, value: object, options: tuple[str, ...]) -> str:
-    if value not in options:
-        raise ValueError(f"link.{name} must be one of {list(options)}, got {value!r}")
-    return str(value)
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,7 +67,9 @@ class LinkParams:
     """Impairments of one directed link. The defaults are a perfect link.
 
     Every field is validated on its own (no field's validity depends on
-    another), so partial overrides can be layered freely.
+    another), so partial overrides can be layered freely.  Each field's type
+    (swarm.config) carries its constraint and its one-line help, which the
+    scenario's ``[network]`` section takes over.
 
     Parameters
     ----------
@@ -145,45 +111,45 @@ class LinkParams:
     Raises
     ------
     ValueError
-        Naming the field, e.g. ``"link.loss must be in [0, 1], got 1.5"``.
+        Naming the field, what it expects and what it got, e.g.
+        ``"field 'link.loss': expected a probability in [0, 1], got 1.5"``.
     """
 
-    delay: float = 0.0
-    jitter: float = 0.0
-    jitter_dist: str = "uniform"
-    loss: float = 0.0
-    ge_p_gb: float = 0.0
-    ge_p_bg: float = 0.5
-    ge_loss_good: float = 0.0
-    ge_loss_bad: float = 1.0
-    range_loss: str = "off"
-    range_d50: float = 1.0
-    range_n: float = 2.0
-    range_sigma_db: float = 4.0
-    reorder: bool = False
-    duplicate: float = 0.0
-    rate_limit: float = 0.0
-    rate_burst: float = 1.0
+    delay: Annotated[NonNegative, Meta(description="constant one-way delay in s")] = 0.0
+    jitter: Annotated[
+        NonNegative, Meta(description="delay jitter in s (half-width for uniform, std for normal); delays clip at 0")
+    ] = 0.0
+    jitter_dist: Annotated[Literal["uniform", "normal"], Meta(description="jitter distribution")] = "uniform"
+    loss: Annotated[Probability, Meta(description="Bernoulli loss probability per message copy")] = 0.0
+    ge_p_gb: Annotated[
+        Probability, Meta(description="Gilbert-Elliott burst loss: P(good -> bad) per copy; 0 = off")
+    ] = 0.0
+    ge_p_bg: Annotated[
+        Probability, Meta(description="Gilbert-Elliott: P(bad -> good) per copy (mean burst = 1/ge_p_bg copies)")
+    ] = 0.5
+    ge_loss_good: Annotated[Probability, Meta(description="Gilbert-Elliott: loss probability in the good state")] = 0.0
+    ge_loss_bad: Annotated[Probability, Meta(description="Gilbert-Elliott: loss probability in the bad state")] = 1.0
+    range_loss: Annotated[
+        Literal["off", "log_distance"], Meta(description="distance-dependent loss on top of the hard range d")
+    ] = "off"
+    range_d50: Annotated[Positive, Meta(description="log_distance: distance in m with 50% loss")] = 1.0
+    range_n: Annotated[Positive, Meta(description="log_distance: path-loss exponent (steepness)")] = 2.0
+    range_sigma_db: Annotated[
+        NonNegative, Meta(description="log_distance: shadowing std in dB (0 = hard step at range_d50)")
+    ] = 4.0
+    reorder: Annotated[
+        bool, Meta(description="allow copies on one link to overtake each other (else FIFO per link)")
+    ] = False
+    duplicate: Annotated[Probability, Meta(description="probability that a copy is delivered twice")] = 0.0
+    rate_limit: Annotated[
+        NonNegative, Meta(description="copies per second admitted per directed link; 0 = unlimited")
+    ] = 0.0
+    rate_burst: Annotated[
+        float, Meta(ge=1, le=FLOAT_MAX, description="token-bucket depth of the rate limit, in copies")
+    ] = 1.0
 
     def __post_init__(self) -> None:
-        s = object.__setattr__  # frozen: normalise in place
-        s(self, "delay", _nonnegative("delay", self.delay))
-        s(self, "jitter", _nonnegative("jitter", self.jitter))
-        s(self, "jitter_dist", _choice("jitter_dist", self.jitter_dist, _JITTER_DISTS))
-        for name in ("loss", "ge_p_gb", "ge_p_bg", "ge_loss_good", "ge_loss_bad", "duplicate"):
-            s(self, name, _probability(name, getattr(self, name)))
-        s(self, "range_loss", _choice("range_loss", self.range_loss, _RANGE_MODELS))
-        s(self, "range_d50", _positive("range_d50", self.range_d50))
-        s(self, "range_n", _positive("range_n", self.range_n))
-        s(self, "range_sigma_db", _nonnegative("range_sigma_db", self.range_sigma_db))
-        if not isinstance(self.reorder, (bool, np.bool_)):
-            raise ValueError(f"link.reorder must be a bool, got {self.reorder!r}")
-        s(self, "reorder", bool(self.reorder))
-        s(self, "rate_limit", _nonnegative("rate_limit", self.rate_limit))
-        burst = _number("rate_burst", self.rate_burst)
-        if not 1.0 <= burst < math.inf:
-            raise ValueError(f"link.rate_burst must be finite and >= 1, got {self.rate_burst!r}")
-        s(self, "rate_burst", burst)
+        check_fields(self, _LABELS)  # frozen: normalised in place (an int becomes a float)
 
     @property
     def ge_stationary_loss(self) -> float:
@@ -230,6 +196,7 @@ class LinkParams:
 
 
 _FIELD_NAMES: Final = frozenset(f.name for f in fields(LinkParams))
+_LABELS: Final = {f.name: f"link.{f.name}" for f in fields(LinkParams)}
 
 Override: TypeAlias = LinkParams | Mapping[str, object]
 """A full :class:`LinkParams` (replaces every field), or only the fields to change."""

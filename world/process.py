@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from swarm import fault_codec as C
 from swarm import faults as F
 from swarm import messages as M
 from swarm import plausible
@@ -42,7 +43,7 @@ from swarm.node import Node, node_parser
 from swarm.overload import TickMonitor
 from swarm.scenario import link_fields
 from swarm.transport import options_from_args
-from world.faults import NetworkFaults
+from world.faults import Active, NetworkFaults
 from world.link import LinkModel, LinkParams
 from world.relay import Delivery, Record, Relay
 from world.virtual import VirtualDriver, token_item
@@ -79,6 +80,7 @@ class World:
         for i, p in enumerate(sc.positions, 1):
             self.relay.update_pose(i, p, -math.inf)
         self.faults = NetworkFaults(self.relay, sc.comm_range)
+        self.pauses: dict[str, Active] = {}  # virtual time: pause faults (the world's: it withholds grants)
         # Input from Zenoh's callbacks: (key, payload), or ("", b"") to wake the loop (a fault changed its plans).
         self.inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
         self._waiting: list[tuple[str, bytes]] = []  # taken from the inbox by the loop's wait
@@ -118,35 +120,58 @@ class World:
         self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
         node.subscribe_raw(keys.tick_out_all, lambda key, payload: self.inbox.put((key, payload)))
         node.subscribe_raw(keys.target_out, lambda key, payload: self.inbox.put((key, payload)))
-        node.serve_faults("world", self._on_fault)
+        node.serve_faults("world", self._on_fault, (*C.CLIENT_OPS, "release") if node.virtual else C.CLIENT_OPS)
 
     # -- faults (the launcher's requests) ------------------------------------
-    def _on_fault(self, request: dict[str, Any]) -> dict[str, Any]:
-        """Apply or clear a network fault; the reply is the launcher's acknowledgement."""
+    def _on_fault(self, request: C.Request) -> C.Reply:
+        """Apply, clear or list the world's faults; the reply is the launcher's acknowledgement."""
         with self.lock:
             now = self.node.now()
-            if request.get("op") == "release" and self.node.virtual:  # the launcher is done with a hold
-                self.virtual.release(float(request.get("t", -math.inf)))
-                return {"ok": True, "t": now}
-            if request.get("op") == "clear":
-                fault = self.faults.clear(str(request.get("id")))
-                self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="requested")
-            else:
-                fault = F.from_dict(request.get("fault"), n_agents=self.node.scenario.n)
-                if fault.kind == "pause" and self.node.virtual and fault.agent is not None:
-                    # In virtual time a pause is the world's: no grants for its length (a stopped
-                    # process would stop the clock, not the agent).
-                    self.virtual.pause(fault.agent, now + (fault.duration or 0.0))
-                else:
-                    self.faults.apply(fault, now)
-                self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
+            match request:
+                case C.Release(t):  # virtual time: the launcher is done with a hold
+                    self.virtual.release(t)
+                    return C.Ack(now)
+                case C.ListFaults():
+                    held = [*self.faults.active.values(), *self.pauses.values()]
+                    return C.Active(tuple(C.ActiveFault(a.fault, a.applied_at) for a in held))
+                case C.Clear(ident):
+                    fault = self._clear(ident, "requested")
+                case C.Apply(fault):
+                    if fault.spec.owner_in(self.node.virtual) == "world" and fault.spec.effect == "pause":
+                        self._pause(fault, now)
+                    else:
+                        self.faults.apply(fault, now)
+                    self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
             self.inbox.put(("", b""))  # wake the loop: a fault with a duration has a time to be cleared
-            return {"ok": True, "t": now, "applied": fault.describe()}
+            return C.Ack(now, fault.describe())
+
+    def _pause(self, fault: F.Fault, now: float) -> None:
+        """Virtual time: a pause is the world's, no grants for its length (a stopped process would
+        stop the clock, not the agent)."""
+        if not fault.id or fault.id in self.pauses or fault.id in self.faults.active:
+            raise F.FaultError(f"a pause needs a new id, got {fault.id!r}")
+        assert fault.agent is not None and fault.duration is not None  # (Kind: one agent, timed)
+        self.pauses[fault.id] = Active(fault, now)
+        self.virtual.pause(fault.agent, now + fault.duration)
+
+    def _clear(self, ident: str, why: str) -> F.Fault:
+        """End one of the world's faults, and log it (the world alone times its own)."""
+        if ident in self.pauses:
+            pause = self.pauses.pop(ident)
+            fault, now = pause.fault, self.node.now()
+            assert fault.agent is not None
+            if (pause.clear_at or now) > now:  # cleared before its time: the agent ticks again
+                others = [a.clear_at or now for a in self.pauses.values() if a.fault.agent == fault.agent]
+                self.virtual.resume(fault.agent, max(others, default=now))
+        else:
+            fault = self.faults.clear(ident)
+        self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why=why)
+        return fault
 
     def _clear_due(self, now: float) -> None:
-        for ident in self.faults.due(now):
-            fault = self.faults.clear(ident)
-            self.node.event("fault_cleared", id=fault.id, fault=fault.to_dict(), why="duration over")
+        due = self.faults.due(now) + [i for i, a in self.pauses.items() if a.clear_at is not None and a.clear_at <= now]
+        for ident in due:
+            self._clear(ident, "duration over")
 
     # -- inputs ---------------------------------------------------------------
     def _take_inputs(self, now: float) -> None:

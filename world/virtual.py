@@ -119,6 +119,15 @@ class VirtualDriver:
             k = math.ceil((until - self.phases[agent]) / self.period - 1e-9)
             self.next_tick[agent] = max(self.next_tick[agent], k * self.period + self.phases[agent])
 
+    def resume(self, agent: int, until: float) -> None:
+        """A pause cleared before its time: the agent is granted again from its first tick on the
+        grid after now and at or after ``until`` (another pause's end). Called under the world's lock."""
+        if agent in self.next_tick:
+            phase = self.phases[agent]
+            k = math.ceil((until - phase) / self.period - 1e-9)
+            t = max(k * self.period + phase, V.next_grid_tick(self.clock.t, self.period, phase))
+            self.next_tick[agent] = min(self.next_tick[agent], t)
+
     def release(self, t: float) -> None:
         """The launcher has applied the scripted faults of the hold at ``t``. Called under the lock."""
         self.released = max(self.released, t)
