@@ -35,11 +35,11 @@ also as ``name=value``)::
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from swarm import config
 from swarm.expr import ExpressionError, VectorExpression
 
 
@@ -354,18 +354,16 @@ def _agent(where: str, value: Any, n_agents: int | None) -> int:
     return value
 
 
+NUMBERS = {"prob": config.Probability, "nonneg": config.NonNegative, "pos": config.Positive, "float": config.Real}
+
+
 def _value(where: str, value: Any, typ: str, n_agents: int | None) -> Any:
-    if typ in ("prob", "nonneg", "pos", "float"):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise FaultError(f"{where}: expected a number, got {value!r}")
-        v = float(value)
-        if typ == "prob" and not 0.0 <= v <= 1.0:
-            raise FaultError(f"{where}: expected a probability in [0, 1], got {value!r}")
-        if typ == "nonneg" and v < 0:
-            raise FaultError(f"{where}: expected a number >= 0, got {value!r}")
-        if typ == "pos" and v <= 0:
-            raise FaultError(f"{where}: expected a number > 0, got {value!r}")
-        return v
+    number = NUMBERS.get(typ)
+    if number is not None:  # (the same constrained types as the scenario's: swarm.config)
+        try:
+            return float(config.check(where, value, number))
+        except config.FieldError:
+            raise FaultError(f"{where}: expected {config.describe(number)}, got {value!r}") from None
     if typ == "dist":
         if value not in ("uniform", "normal"):
             raise FaultError(f"{where}: expected uniform or normal, got {value!r}")

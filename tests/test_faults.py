@@ -236,9 +236,9 @@ def test_same_fault_from_words_and_from_toml() -> None:
 BAD_DICTS: list[tuple[Any, str]] = [
     ({"kind": "loss", "p": 1.5}, r"^fault\.p: expected a probability in \[0, 1\], got 1\.5$"),
     ({"kind": "loss", "p": -0.1}, r"fault\.p: expected a probability"),
-    ({"kind": "loss", "p": "lots"}, r"fault\.p: expected a number, got 'lots'"),
-    ({"kind": "loss", "p": True}, r"fault\.p: expected a number, got True"),
-    ({"kind": "loss", "p": math.nan}, r"fault\.p: expected a number"),
+    ({"kind": "loss", "p": "lots"}, r"fault\.p: expected a probability in \[0, 1\], got 'lots'"),
+    ({"kind": "loss", "p": True}, r"fault\.p: expected a probability in \[0, 1\], got True"),
+    ({"kind": "loss", "p": math.nan}, r"fault\.p: expected a probability in \[0, 1\], got nan"),
     ({"kind": "burst", "p_gb": 0.1, "loss_bad": 2}, r"fault\.loss_bad: expected a probability"),
     ({"kind": "loss"}, r"fault: loss needs 'p'"),
     ({"kind": "lose", "p": 0.1}, r"fault: unknown fault kind 'lose' \(kinds: loss, burst, "),
@@ -248,10 +248,10 @@ BAD_DICTS: list[tuple[Any, str]] = [
     ("loss", r"fault: expected a table with a 'kind'"),
     ({"kind": "loss", "p": 0.1, "prob": 0.2}, r"fault: loss has no field 'prob' \(fields: p, agent, link, for, at\)"),
     ({"kind": "burst", "p_gb": 0.1, "p": 0.2}, r"fault: burst has no field 'p' \(fields: p_gb, p_bg, loss_bad, loss_good, agent,"),
-    ({"kind": "delay", "delay": -1}, r"fault\.delay: expected a number >= 0"),
+    ({"kind": "delay", "delay": -1}, r"fault\.delay: expected a finite number >= 0"),
     ({"kind": "delay", "delay": 0.1, "dist": "cauchy"}, r"fault\.dist: expected uniform or normal, got 'cauchy'"),
-    ({"kind": "rate", "limit": 0}, r"fault\.limit: expected a number > 0"),
-    ({"kind": "range", "d": 0}, r"fault\.d: expected a number > 0"),
+    ({"kind": "rate", "limit": 0}, r"fault\.limit: expected a finite number > 0"),
+    ({"kind": "range", "d": 0}, r"fault\.d: expected a finite number > 0"),
     ({"kind": "range", "d": 1.0, "agent": 1}, r"fault: range applies to all links, not to one agent"),
     ({"kind": "kill"}, r"fault: kill needs an agent \(field 'agent'; on the command line e\.g\. 'kill 2'\)"),
     ({"kind": "kill", "agent": 4}, r"fault\.agent: no agent 4 \(agents are 1\.\.3\)"),
@@ -260,11 +260,11 @@ BAD_DICTS: list[tuple[Any, str]] = [
     ({"kind": "kill", "agent": 2, "for": 3}, r"fault: kill happens at once and has no duration"),
     ({"kind": "restart", "agent": 2, "for": 3}, r"fault: restart happens at once"),
     ({"kind": "pause", "agent": 2}, r"fault: pause needs a duration \('for', --for T\)"),
-    ({"kind": "pause", "agent": 2, "for": 0}, r"fault\.for: expected a number > 0"),
-    ({"kind": "slow", "agent": 1, "rate": -5}, r"fault\.rate: expected a number > 0"),
+    ({"kind": "pause", "agent": 2, "for": 0}, r"fault\.for: expected a finite number > 0"),
+    ({"kind": "slow", "agent": 1, "rate": -5}, r"fault\.rate: expected a finite number > 0"),
     ({"kind": "slow", "rate": 5}, r"fault: slow needs an agent"),
     ({"kind": "isolate"}, r"fault: isolate needs an agent"),
-    ({"kind": "skew", "agent": 1, "offset": "soon"}, r"fault\.offset: expected a number"),
+    ({"kind": "skew", "agent": 1, "offset": "soon"}, r"fault\.offset: expected a finite number, got .soon."),
     ({"kind": "disturb", "velocity": [0, 1]}, r"disturb\.velocity|fault\.velocity"),
     ({"kind": "disturb", "velocity": ["0", "open('x')", "0"]}, r"fault\.velocity"),
     ({"kind": "partition", "groups": [[1, 2], [2, 3]]}, r"^fault\.groups: agent 2 is in two groups$"),
@@ -290,7 +290,7 @@ BAD_WORDS: list[tuple[list[str], dict[str, Any], str]] = [
     ([], {}, r"no fault given \(kinds: loss, "),
     (["lose", "0.1"], {}, r"unknown fault kind 'lose'"),
     (["loss", "2"], {}, r"^loss\.p: expected a probability in \[0, 1\], got 2$"),
-    (["loss", "abc"], {}, r"loss\.p: expected a number, got 'abc'"),
+    (["loss", "abc"], {}, r"loss\.p: expected a probability in \[0, 1\], got 'abc'"),
     (["loss", "0.1", "0.2"], {}, r"loss: too many values \['0\.2'\] \(takes: p\)"),
     (["reorder", "1"], {}, r"reorder: too many values \['1'\] \(takes: none\)"),
     (["loss", "0.1", "q=1"], {}, r"loss: loss has no field 'q'"),
@@ -304,8 +304,8 @@ BAD_WORDS: list[tuple[list[str], dict[str, Any], str]] = [
     (["loss", "0.1"], {"link": "a:b"}, r"--link 'a:b': expected I:J, e\.g\. --link 1:2"),
     (["loss", "0.1"], {"link": "12"}, r"--link '12': expected I:J"),
     (["loss", "0.1", "at=2"], {}, r"^loss: 'at' is only for a scenario's \[\[faults\]\] timeline$"),
-    (["loss", "0.1"], {"duration": -1.0}, r"loss\.for: expected a number > 0"),
-    (["slow", "1", "0"], {}, r"slow\.rate: expected a number > 0"),
+    (["loss", "0.1"], {"duration": -1.0}, r"loss\.for: expected a finite number > 0"),
+    (["slow", "1", "0"], {}, r"slow\.rate: expected a finite number > 0"),
     (["disturb", "0", "1"], {}, r"velocity"),
 ]
 
@@ -325,9 +325,9 @@ def test_agent_range_is_checked_only_when_known() -> None:
 def test_at_only_in_scripted_faults() -> None:
     with pytest.raises(F.FaultError, match=r"faults\[0\]: a scripted fault needs 'at' \(simulated seconds\)"):
         F.timeline([{"kind": "loss", "p": 0.1}], 3)
-    with pytest.raises(F.FaultError, match=r"faults\[0\]\.at: expected a number >= 0, got -1"):
+    with pytest.raises(F.FaultError, match=r"faults\[0\]\.at: expected a finite number >= 0, got -1"):
         F.timeline([{"kind": "loss", "p": 0.1, "at": -1}], 3)
-    with pytest.raises(F.FaultError, match=r"faults\[0\]\.at: expected a number"):
+    with pytest.raises(F.FaultError, match=r"faults\[0\]\.at: expected a finite number >= 0"):
         F.timeline([{"kind": "loss", "p": 0.1, "at": "soon"}], 3)
     with pytest.raises(F.FaultError, match=r"'at' is only for a scenario's"):
         F.from_dict({"kind": "loss", "p": 0.1, "at": 1.0})
