@@ -8,12 +8,13 @@ both alike, and reported as medians over the rounds with the ratio:
   router in this process; one-way latency is half the round trip (as benchmarks/zenoh_floor.py).
   "with": the run's access-control list for ``--n`` agents (its real size) and logins; "without": an
   open router.
-* ``swarm``: ``swarm run`` (benchmarks/emulator.py's n30 case: paper-case2's law, 30 agents, 50 Hz,
-  20 ms delay, time.scale 1) with and without ``--no-auth``: the relay overhead beyond the link delay
-  (p50 / p99) and the launcher's CPU (its router checks every message).
+* ``swarm``: ``swarm run`` (one of benchmarks/emulator.py's cases, ``--config``, default n10:
+  paper-case2's law, 10 agents, 50 Hz, 20 ms delay, time.scale 1: a size this machine keeps up with,
+  so that the relay overhead is not the host's queueing) with and without ``--no-auth``: the relay
+  overhead beyond the link delay (p50 / p99) and the launcher's CPU (its router checks every message).
 
     python -m benchmarks.access_cost                       # both, 3 rounds
-    python -m benchmarks.access_cost --only zenoh --rounds 5 --json out.json
+    python -m benchmarks.access_cost --only swarm --config n30 --rounds 5 --json out.json
 """
 
 from __future__ import annotations
@@ -109,8 +110,8 @@ def zenoh_round(auth: bool, n: int, samples: int, warmup: int) -> dict[str, floa
             "samples": float(one_way_us.size)}
 
 
-def swarm_round(auth: bool, duration: float) -> dict[str, float]:
-    cfg = next(c for c in emulator.CONFIGS if c.name == "n30")
+def swarm_round(auth: bool, duration: float, config: str) -> dict[str, float]:
+    cfg = next(c for c in emulator.CONFIGS if c.name == config)
     with tempfile.TemporaryDirectory(prefix="access-cost-") as tmp:
         r = emulator.run_once(cfg, duration, 0.02, Path(tmp), extra=() if auth else ("--no-auth",))
     return {"overhead_p50_ms": r["overhead_p50_ms"], "overhead_p99_ms": r["overhead_p99_ms"],
@@ -142,6 +143,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--duration", type=float, default=8.0, help="simulated s of each swarm run (default 8)")
     parser.add_argument("--only", choices=["zenoh", "swarm"])
+    parser.add_argument("--config", default="n10", choices=[c.name for c in emulator.CONFIGS],
+                        help="the swarm case (benchmarks/emulator.py; default n10)")
     parser.add_argument("--json", type=Path, help="also write the rounds and medians here")
     args = parser.parse_args(argv)
     if args.role:
@@ -153,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.only not in (None, what):
                 continue
             for mode, auth in (("with", True), ("without", False)) if k % 2 == 0 else (("without", False), ("with", True)):
-                r = zenoh_round(auth, args.n, args.samples, args.warmup) if what == "zenoh" else swarm_round(auth, args.duration)
+                r = zenoh_round(auth, args.n, args.samples, args.warmup) if what == "zenoh" else swarm_round(auth, args.duration, args.config)
                 rounds.setdefault(what, {}).setdefault(mode, []).append(r)
                 print(f"round {k + 1}/{args.rounds} {what} {mode}: {r}", file=sys.stderr)
     results = {what: {mode: summary(rs) for mode, rs in both.items()} for what, both in rounds.items()}
