@@ -78,8 +78,10 @@ class AgentCore:
             return
         self.received.append([msg.src, msg.seq, msg.t, t_recv])
         old = self.heard.get(msg.src)
-        if old is not None and msg.seq <= old.seq:
-            self.stale_dropped += 1  # reordered by the network: keep the newer bearing
+        if old is not None and msg.seq <= old.seq and msg.t <= old.t_sent:
+            # Reordered by the network: keep the newer bearing. (Older by its stamp too: one copy with
+            # a wild seq, forged or corrupt, must not make every genuine one after it look old.)
+            self.stale_dropped += 1
             return
         self.heard[msg.src] = Heard(msg.phi, msg.seq, msg.t, t_recv)
 

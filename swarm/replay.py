@@ -293,7 +293,7 @@ def _replay_agent(
                 raise LogFormatError(f"{log.where(index)}: rx copy from agent {src}: the run has agents "
                                      f"1..{scenario.n}")
             held = heard.get(src)
-            if held is None or seq > held.seq:
+            if held is None or seq > held.seq or t_sent > held.t_sent:  # (AgentCore.on_phi's rule)
                 heard[src] = _Copy(seq, t_sent, t_recv)
         if kind == "wait":
             u_held = (0.0, 0.0, 0.0)

@@ -88,6 +88,20 @@ def test_an_agents_own_phi_is_ignored(scenario: Scenario) -> None:
     assert record["nbrs"] == [] and record["rx"] == []
 
 
+def test_one_wild_sequence_number_does_not_poison_a_sender(scenario: Scenario) -> None:
+    """A copy numbered far ahead (within what the checks let through) but stamped now is replaced
+    by the sender's next genuine copy, which is newer by its stamp."""
+    core = AgentCore(1, scenario)
+    core.on_target(target(0.0), t_recv=0.0)
+    wild, genuine = near_bearing(core, 0.3), near_bearing(core, -0.3)
+    wild_seq = 50 * 50  # 50 s of ticks ahead of t = 0.2
+    assert core.check_phi(phi_msg(2, seq=wild_seq, t=0.2, phi=wild), now=0.2) is None
+    core.on_phi(phi_msg(2, seq=wild_seq, t=0.2, phi=wild), t_recv=0.2)
+    core.on_phi(phi_msg(2, seq=11, t=0.22, phi=genuine), t_recv=0.22)
+    assert core.heard[2].seq == 11
+    np.testing.assert_array_equal(core.heard[2].phi, genuine)
+
+
 def test_an_older_phi_does_not_replace_a_newer_one(scenario: Scenario) -> None:
     core = AgentCore(1, scenario)
     core.on_target(target(0.0), t_recv=0.0)
