@@ -64,6 +64,7 @@ import psutil
 from benchmarks import lockstep_floor
 from benchmarks.emulator import _cpu
 from swarm.logfile import iter_jsonl
+from swarm import access
 from swarm.transport import Keys, TransportOptions, open_session
 
 RUN_TIMEOUT = 900.0  # wall s for one swarm run, start-up included
@@ -195,7 +196,8 @@ def watching(out: Path, launcher: subprocess.Popen[bytes], timeout: float = 120.
         watch.error = "no endpoint in the manifest"
         yield watch
         return
-    with open_session(TransportOptions(connect=(manifest["endpoint"],))) as session:
+    login = access.read_login(out, "observer")  # (the run's router refuses a session without a login)
+    with open_session(TransportOptions(connect=(manifest["endpoint"],), login=login)) as session:
         sub = session.declare_subscriber(Keys(manifest["run_id"]).status_world, watch.on_status)
         try:
             yield watch
