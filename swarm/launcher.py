@@ -459,16 +459,15 @@ class Launcher:
         """Record the run's end in the manifest and the log; the final status (``failed: ...`` if a
         run that ended on time has no result to trust: swarm.outcome)."""
         died = [c.name for c in self.children if not c.killed_by and (c.died_early or c.poll() not in (0, None))]
+        last = {access.identity(c.role, c.ident): c for c in self.children}  # by log name (a restart shares one)
         if status == "finished" and not died:  # on time, every process exited 0: is there a result?
-            last = {access.identity(c.role, c.ident): c for c in self.children}  # (a restart shares its log)
             found = outcome.problems(self.run_dir.logs, last, killed=[n for n, c in last.items() if c.killed_by])
             if found:
                 status = "failed: " + "; ".join(found)
                 print(f"swarm run: {status}", file=sys.stderr)
         if self.write_failed and not status.startswith("failed"):
             status = f"failed: {self.write_failed}"
-        names = dict.fromkeys(access.identity(c.role, c.ident) for c in self.children)
-        refused = refusals.count({n: outcome.events(self.run_dir.logs / f"{n}.jsonl") for n in names})
+        refused = refusals.count({n: outcome.events(self.run_dir.logs / f"{n}.jsonl") for n in last})
         if refused.total:
             print(f"swarm run: {refused.text()}", file=sys.stderr)
         try:
