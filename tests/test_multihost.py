@@ -41,11 +41,20 @@ except TransportError as exc:
 
 
 def records(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    """The log's records so far; a last line still being written is left for the next look."""
+    lines = path.read_text().splitlines() if path.exists() else []
+    out = []
+    for k, line in enumerate(lines):
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            if k != len(lines) - 1:
+                raise
+    return out
 
 
 def ticks_of(path: Path) -> list[dict[str, Any]]:
-    return [r for r in records(path) if r.get("kind") == "tick"] if path.exists() else []
+    return [r for r in records(path) if r.get("kind") == "tick"]
 
 
 @pytest.mark.parametrize("link", ["tcp", "tls"])
