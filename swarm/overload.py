@@ -26,6 +26,8 @@ advice. Pure: no clock, no I/O.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,7 +155,10 @@ class TickMonitor:
     phases: dict[int, float]  # agent -> time.phase offset
     scale: float = 1.0
     world_lag: float | None = None  # the world's latest report of how far behind its copies go out
-    _window: dict[int, list[tuple[float, int, float]]] = field(default_factory=dict)  # agent -> (due, k, late)
+    # agent -> [due, late?, skipped since the row before] of each tick in the window, oldest first,
+    # with the window's sums kept as ticks come and go (the status line asks twice a second)
+    _window: dict[int, deque[list[float]]] = field(default_factory=dict)
+    _sums: dict[int, list[int]] = field(default_factory=dict)  # agent -> [ticks, late, skipped] in the window
     _last_k: dict[int, int] = field(default_factory=dict)
     totals: list[int] = field(default_factory=lambda: [0, 0, 0])  # ticks, late, skipped
 
@@ -162,15 +167,26 @@ class TickMonitor:
         if agent not in self.phases:
             return
         due = k * self.period + self.phases[agent]
-        late = t_sent - due
-        rows = self._window.setdefault(agent, [])
-        rows.append((due, k, late))
-        while rows[0][0] < due - WINDOW:
-            rows.pop(0)
+        late = t_sent - due > LATE * self.period
         last = self._last_k.get(agent)
+        rows = self._window.setdefault(agent, deque())
+        sums = self._sums.setdefault(agent, [0, 0, 0])
+        gap = max(0, k - int(rows[-1][3]) - 1) if rows else 0  # (as count_ticks: a gap in k, in arrival order)
+        rows.append([due, late, gap, k])
+        sums[0] += 1
+        sums[1] += late
+        sums[2] += gap
+        while rows[0][0] < due - WINDOW:
+            old = rows.popleft()
+            sums[0] -= 1
+            sums[1] -= int(old[1])
+            sums[2] -= int(old[2])
+            if rows:  # the new first row's gap was from a row now outside the window
+                sums[2] -= int(rows[0][2])
+                rows[0][2] = 0
         self._last_k[agent] = k if last is None else max(k, last)
         self.totals[0] += 1
-        self.totals[1] += late > LATE * self.period
+        self.totals[1] += late
         self.totals[2] += max(0, k - last - 1) if last is not None else 0
 
     def _lag(self) -> np.ndarray:
@@ -178,8 +194,11 @@ class TickMonitor:
 
     def recent(self) -> Overload:
         """The verdict on the last ``WINDOW`` seconds (the status line)."""
-        agents = {i: (np.array([r[1] for r in rows]), np.array([r[2] for r in rows])) for i, rows in self._window.items()}
-        return assess(agents, self._lag(), period=self.period, scale=self.scale, aligned=not any(self.phases.values()))
+        ticks = late = skipped = 0
+        for t, la, sk in self._sums.values():
+            ticks, late, skipped = ticks + t, late + la, skipped + sk
+        lag = self.world_lag if self.world_lag is not None and math.isfinite(self.world_lag) else None
+        return Overload(ticks, late, skipped, lag, self.period, self.scale, aligned=not any(self.phases.values()))
 
     def whole_run(self, cpu_seconds: float | None, sim_seconds: float, cores: float | None) -> Overload:
         """The verdict on the whole run so far (the manifest), with the suggested scale."""

@@ -7,23 +7,31 @@ are simulated seconds, as JSON numbers.
 The world writes one record per message it heard and one per publication,
 not one per copy (a phi message of n agents makes up to n - 1 copies):
 
+``known``
+    The agents the world knows (those that have reported a pose: the possible
+    receivers), written before the first sent record after they change (an
+    agent's first pose, a departure)::
+
+        {"kind": "known", "t": 0.02, "agents": [1, 2, 3, 4, 5, 6]}
 ``sent``
     One per message the world received, a phi from an agent or a target state::
 
         {"kind": "sent", "type": "phi", "src": 3, "seq": 17, "t_sent": 0.34, "t_recv": 0.3412,
-         "range": [5, 6], "dst": [1, 2, 2, 4], "due": [0.3612, null, 0.3655, 0.3701],
+         "dst": [1, 2, 2, 4], "due": [0.3612, null, 0.3655, 0.3701],
          "reason": [null, "loss", null, null], "distance": [0.41, 0.2, 0.2, null]}
 
-    ``t_sent`` is the sender's stamp, ``t_recv`` when the world heard it;
-    ``range`` lists the peers out of range d, which get no copy (``[]`` for a
-    target state, whose ``src`` is ``"target"``).  ``dst``, ``due``,
-    ``reason`` and ``distance`` are parallel arrays with one entry per copy
-    to a peer in range, in the relay's order.  A copy scheduled for delivery
-    has its delivery time in ``due`` and a null ``reason``; a dropped copy a
-    null ``due`` and its ``reason`` (loss, burst, range_loss, rate,
-    partition, blackout, no_pose).  A duplicated copy is two entries with the
-    same ``dst``, each with its own ``due``.  ``distance`` (sender to
-    receiver when sent, metres) is null when unknown.
+    ``t_sent`` is the sender's stamp, ``t_recv`` when the world heard it.
+    ``dst``, ``due``, ``reason`` and ``distance`` are parallel arrays with one
+    entry per copy to a peer in range, in the relay's order.  A copy scheduled
+    for delivery has its delivery time in ``due`` and a null ``reason``; a
+    dropped copy a null ``due`` and its ``reason`` (loss, burst, range_loss,
+    rate, partition, blackout, no_pose).  A duplicated copy is two entries
+    with the same ``dst``, each with its own ``due``.  ``distance`` (sender to
+    receiver when sent, metres) is null when unknown.  The peers out of range
+    d, which get no copy, are the agents of the latest ``known`` record less
+    the sender and the ``dst``: the reader adds them to the record as
+    ``range`` (a target state has none).  Logs of earlier versions list them
+    in the record itself, as ``range``, and read the same.
 ``out``
     One per publication.  The world batches: one put per recipient carrying
     every copy due to it then::
@@ -114,7 +122,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["OUTCOMES", "TYPES", "Delivery", "delivery", "delivery_ratio", "latency", "per_copy", "sent_records"]
+__all__ = ["OUTCOMES", "TYPES", "Delivery", "delivery", "delivery_ratio", "latency", "per_copy", "sent_records",
+           "with_range"]
 
 TYPES = ("phi", "target")
 """The types of message the world relays."""
@@ -186,18 +195,55 @@ def per_copy(records: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     pending: dict[Key, list[Facts]] = {}  # scheduled copies not yet published, in the order they were sent
     heard: set[tuple[Any, Any, Any]] = set()  # (type, src, seq) of every sent record read
+    known: list[int] | None = None  # the agents of the latest known record
     for n, r in enumerate(records, 1):
         if type(r) is not dict and not isinstance(r, Mapping):
             out.append(_malformed(f"record {n}: not an object but {_show.repr(r)}"))
             continue
         kind = r.get("kind")
         if kind == "sent":
+            if "range" not in r:
+                r = {**r, "range": _out_of_range(r, known)}
             _expand_sent(r, n, out, pending, heard)
+        elif kind == "known":
+            agents = r.get("agents")
+            if type(agents) is list and all(type(j) is int for j in agents):
+                known = agents
+            else:
+                out.append(_malformed(f"record {n} (known): agents {_show.repr(agents)} is not a list of agent ids"))
+            out.append(r if isinstance(r, dict) else dict(r))
         elif kind == "out" or kind == "in_flight":
             _expand_out(r, n, out, pending, heard)
         else:
             out.append(r if isinstance(r, dict) else dict(r))
     return out
+
+
+def with_range(records: Iterable[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
+    """The records with every sent record's ``range`` (its peers out of range) filled in from the
+    ``known`` records before it, as :func:`per_copy` reads them."""
+    out: list[Mapping[str, Any]] = []
+    known: list[int] | None = None
+    for r in records:
+        kind = r.get("kind")
+        if kind == "known" and type(r.get("agents")) is list:
+            known = r["agents"]
+        elif kind == "sent" and "range" not in r:
+            r = {**r, "range": _out_of_range(r, known)}
+        out.append(r)
+    return out
+
+
+def _out_of_range(r: Mapping[str, Any], known: list[int] | None) -> list[int]:
+    """A sent record's peers out of range: for a phi, the known agents less its sender and
+    receivers ([] before any known record: its copies are then missing, which the accounting
+    reports); none for a target state."""
+    if known is None or r.get("type", "phi") != "phi":
+        return []
+    dst = r.get("dst")
+    taken = {j for j in dst if type(j) is int} if type(dst) is list else set()
+    src = r.get("src")
+    return [j for j in known if j != src and j not in taken]
 
 
 def _expand_sent(

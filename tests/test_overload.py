@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from harness import spawn
 
 from swarm import overload as O
@@ -134,3 +136,22 @@ def test_the_status_line_takes_ticks_lag_and_poses_from_the_worlds_status() -> N
     live.gone.add(2)
     world(poses={"1": [2.0, 0.0, 0.0], "2": [0.0, 2.5, 0.0]})
     assert list(live.poses) == [1]
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 3), st.integers(0, 400), st.floats(-0.01, 0.02)), max_size=300))
+def test_the_live_window_counts_what_assess_counts_of_the_same_ticks(ticks: list[tuple[int, int, float]]) -> None:
+    # The monitor keeps running sums; the reference recounts the window's ticks from scratch.
+    phases = {1: 0.0, 2: PERIOD / 3, 3: 0.0}
+    mon = O.TickMonitor(PERIOD, phases)
+    rows: dict[int, list[tuple[float, int, float]]] = {}
+    for agent, k, late in ticks:
+        due = k * PERIOD + phases[agent]
+        mon.on_tick(agent, k, due + late)
+        mine = rows.setdefault(agent, [])
+        mine.append((due, k, late))
+        while mine[0][0] < due - O.WINDOW:
+            mine.pop(0)
+    want = O.assess({i: (np.array([r[1] for r in rs]), np.array([r[2] for r in rs])) for i, rs in rows.items()},
+                    np.array([]), period=PERIOD, scale=1.0)
+    got = mon.recent()
+    assert (got.ticks, got.late, got.skipped) == (want.ticks, want.late, want.skipped)

@@ -225,3 +225,64 @@ def test_bad_range() -> None:
         make_relay(d=-1.0)
     with pytest.raises(ValueError, match="comm_range"):
         make_relay(d=math.nan)
+
+
+# -- the vectorised range check, and relaying only to the peers in range ---------------------------
+
+
+def scattered(d: float, seed: int, n: int = 12) -> Relay:
+    """n agents, some exactly at distance d of agent 1 and some a float step beyond, the rest at random."""
+    relay = make_relay(d=d, seed=seed, loss=0.3, delay=0.01, jitter=0.01, duplicate=0.2)
+    rng = np.random.default_rng(seed)
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (0.6 * d, 0.8 * d, 0.0), 0.0)
+    relay.update_pose(3, (0.0, 0.0, math.nextafter(d, math.inf)), 0.0)
+    for j in range(4, n + 1):
+        relay.update_pose(j, tuple(rng.uniform(-2 * d, 2 * d, 3)), 0.0)
+    return relay
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_within_decides_every_pair_as_in_range_does(seed: int) -> None:
+    from swarm.law import in_range
+
+    relay = scattered(0.5, seed)
+    for i in relay.agents:
+        p = relay.pose(i)
+        assert relay.within(i) == [j for j in relay.agents if j != i and in_range(p, relay.pose(j), 0.5)]
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("given_reach", [False, True])
+def test_relaying_only_to_peers_in_range_draws_the_same_fates(seed: int, given_reach: bool) -> None:
+    full = scattered(0.5, seed).send_phi(1, phi(1), 0.25)
+    relay = scattered(0.5, seed)
+    reach = set(relay.within(1)) | {1} if given_reach else None  # (a reach may name the sender itself)
+    lean = relay.send_phi(1, phi(1), 0.25, reach=reach, report_range=False)
+    assert lean == [r for r in full if r.reason != "range"]
+    assert {r.dst for r in full if r.reason == "range"} == set(relay.agents) - {1} - {r.dst for r in lean}
+
+
+def test_the_known_version_changes_with_who_is_known_not_with_where() -> None:
+    relay = make_relay()
+    versions = [relay.known_version]
+    relay.update_pose(1, (0.0, 0.0, 0.0), 0.0)
+    versions.append(relay.known_version)
+    relay.update_pose(1, (0.1, 0.0, 0.0), 0.1)  # moved: still the same agents
+    versions.append(relay.known_version)
+    relay.remove_agent(1)
+    versions.append(relay.known_version)
+    relay.remove_agent(1)  # (gone already)
+    versions.append(relay.known_version)
+    assert versions == [0, 1, 1, 2, 2]
+    assert relay.agents == [] and relay.positions.shape == (0, 3)
+
+
+def test_positions_follow_the_latest_pose_row_by_row() -> None:
+    relay = make_relay()
+    relay.update_pose(2, (2.0, 0.0, 0.0), 0.0)
+    relay.update_pose(1, (1.0, 0.0, 0.0), 0.0)
+    relay.update_pose(2, (2.5, 0.0, 0.0), 0.5)
+    relay.update_pose(2, (9.0, 0.0, 0.0), 0.1)  # older than the one held: ignored
+    assert relay.agents == [1, 2]
+    assert relay.positions.tolist() == [[1.0, 0.0, 0.0], [2.5, 0.0, 0.0]]

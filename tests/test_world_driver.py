@@ -29,6 +29,7 @@ import zenoh
 
 from swarm import messages as M
 from swarm import rundir
+from swarm import worldlog
 from swarm.clock import FakeWall, SimClock, VirtualClock
 from swarm.node import Node
 from swarm.scenario import load
@@ -245,7 +246,10 @@ class Rig:
                 for src, seq, due in zip(o["src"], o["seq"], o["due"])]
 
     def records(self, kind: str, **where: Any) -> list[dict[str, Any]]:
-        return [r for r in self.node.records if r["kind"] == kind and all(r.get(k) == v for k, v in where.items())]
+        """The log's records of one kind, as the readers see them (each sent record's peers out of
+        range filled in from the ``known`` records: swarm.worldlog.with_range)."""
+        return [dict(r) for r in worldlog.with_range(self.node.records)
+                if r["kind"] == kind and all(r.get(k) == v for k, v in where.items())]
 
     def events(self, name: str) -> list[dict[str, Any]]:
         return self.records("event", event=name)
@@ -302,6 +306,16 @@ def approx(record: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------------
 # Inputs from callbacks: sent, delivered and dropped records, publishes.
+
+def test_the_known_agents_are_logged_once_before_the_first_sent_record(rig: Rig) -> None:
+    rig.at_time(0.5)
+    rig.phi(2, 7, 0.375)
+    rig.phi(3, 7, 0.375)
+    kinds = [r["kind"] for r in rig.node.records if r["kind"] in ("known", "sent")]
+    assert kinds == ["known", "sent", "sent"]
+    assert rig.records("known")[0]["agents"] == [1, 2, 3]
+    assert all("range" not in r for r in rig.node.records if r["kind"] == "sent")  # (the readers work it out)
+
 
 def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
     rig.at_time(0.5)

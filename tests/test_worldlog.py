@@ -612,3 +612,42 @@ def test_target_copies_of_a_written_log_are_counted_as_written() -> None:
     d = W.delivery([r for r in copies if r.get("type") == "target"])
     assert (d.delivered, d.dropped, d.latency) == (2, {"loss": 1}, [0.375])  # before the epoch: no sample
     assert W.delivery([r for r in copies if r.get("type") == "phi"]).ratio == 1.0
+
+
+# -- who was out of range: the known agents less the sender and its receivers ----------------------
+
+
+def test_the_peers_out_of_range_are_the_known_agents_less_sender_and_receivers() -> None:
+    copies = dict(dst=[1, 4, 4], due=[0.5, None, 0.5], reason=[None, "loss", None], distance=[0.1, 0.2, 0.2])
+    implicit = {k: v for k, v in sent(src=2, **copies).items() if k != "range"}
+    log = [{"kind": "known", "t": 0.0, "agents": [1, 2, 3, 4, 5]}, implicit]
+    explicit = [log[0], sent(src=2, range=[3, 5], **copies)]
+    assert W.per_copy(log) == W.per_copy(explicit)
+    assert [r["range"] for r in W.with_range(log) if r["kind"] == "sent"] == [[3, 5]]
+
+
+def test_a_departure_changes_who_is_out_of_range_from_then_on() -> None:
+    bare = {k: v for k, v in sent(src=1).items() if k != "range"}
+    log = [{"kind": "known", "t": 0.0, "agents": [1, 2, 3]}, bare,
+           {"kind": "known", "t": 1.0, "agents": [1, 3]}, {**bare, "seq": 18}]
+    assert [r["range"] for r in W.per_copy(log) if r["kind"] == "sent"] == [[2, 3], [3]]
+
+
+def test_a_target_state_has_no_peers_out_of_range() -> None:
+    bare = {k: v for k, v in sent(src="target", type="target").items() if k != "range"}
+    assert [r["range"] for r in W.with_range([{"kind": "known", "t": 0.0, "agents": [1, 2]}, bare])
+            if r["kind"] == "sent"] == [[]]
+
+
+def test_a_known_record_that_lists_no_agent_ids_is_reported() -> None:
+    got = W.per_copy([{"kind": "known", "t": 0.0, "agents": [1, "two"]}])
+    assert problems(got) == ["record 1 (known): agents [1, 'two'] is not a list of agent ids"]
+
+
+def test_a_copy_in_range_is_read_and_the_rest_are_out_of_range() -> None:
+    # The world's own records: known, then sent without range.
+    log = [{"kind": "known", "t": 0.0, "agents": [1, 2, 3]},
+           {k: v for k, v in sent(src=1, seq=0, t_sent=0.0, t_recv=0.0, dst=[2], due=[None], reason=["loss"],
+                                  distance=[0.3]).items() if k != "range"}]
+    assert [(r["dst"], r["outcome"]) for r in msgs(W.per_copy(log))] == [(2, "dropped")]
+    assert [r["range"] for r in W.per_copy(log) if r["kind"] == "sent"] == [[3]]

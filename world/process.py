@@ -30,7 +30,7 @@ import queue
 import sys
 import threading
 import time
-from collections.abc import Container
+from collections.abc import Collection
 from typing import Any
 
 import numpy as np
@@ -75,6 +75,7 @@ class World:
         self.node = node
         sc = node.scenario
         self.relay = Relay(link_model_for(sc.raw["network"]), sc.comm_range)
+        self._known_logged = 0  # the relay's known_version of the last ``known`` record written
         # The world knows the true initial poses: the target's first state reaches every agent.
         # Stamped -inf, so that an agent's first pose replaces it even stamped before -1 (a skewed clock).
         for i, p in enumerate(sc.positions, 1):
@@ -220,22 +221,26 @@ class World:
     def check_target(self, msg: M.TargetMsg, now: float) -> str | None:
         return plausible.target_state(msg.p, msg.v, msg.t, msg.seq, self.rates[1], now)
 
-    def _relay_phi(self, msg: M.TickMsg, now: float, reach: Container[int] | None = None) -> None:
+    def _relay_phi(self, msg: M.TickMsg, now: float, reach: Collection[int] | None = None) -> None:
         self.input_lag = now - msg.t
         payload = M.phi_of(msg)  # all agents hear of a tick is its phi^alpha
         self.counts["sent"] += 1
-        out_of_range: list[int] = []
-        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, out_of_range=out_of_range, reach=reach)
-        self._log_sent("phi", msg.src, msg.seq, msg.t, now, records, out_of_range)
+        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, reach=reach, report_range=False)
+        self._log_sent("phi", msg.src, msg.seq, msg.t, now, records)
 
     def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
         self.target_p = msg.p
         records = self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p)
         self._log_sent("target", msg.src, msg.seq, msg.t, now, records)
 
-    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, records: list[Record],
-                  out_of_range: list[int] | None = None) -> None:
-        """One ``sent`` record for a message: the fate of every copy, as parallel arrays."""
+    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float,
+                  records: list[Record]) -> None:
+        """One ``sent`` record for a message: the fate of every copy in range, as parallel arrays;
+        before it a ``known`` record whenever the agents the relay knows have changed (the peers
+        out of range are those known less the copies' receivers: swarm.worldlog)."""
+        if self.relay.known_version != self._known_logged:
+            self._known_logged = self.relay.known_version
+            self.write({"kind": "known", "t": t_recv, "agents": self.relay.agents})
         dst: list[int] = []
         due: list[float | None] = []
         reason: list[str | None] = []
@@ -248,8 +253,7 @@ class World:
             if r.reason is not None:
                 self.dropped[r.reason] = self.dropped.get(r.reason, 0) + 1
         self.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
-                    "range": [] if out_of_range is None else out_of_range, "dst": dst, "due": due, "reason": reason,
-                    "distance": distance})
+                    "dst": dst, "due": due, "reason": reason, "distance": distance})
 
     def write(self, record: dict[str, Any]) -> None:
         """A record for the log, now, or kept for later while ``deferred`` is a list (the virtual

@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections.abc import Callable, Container, Sequence
+from collections.abc import Callable, Collection, Sequence
 from typing import Literal, NamedTuple, TypeAlias
 
-from swarm.law import in_range
+import numpy as np
+
+from swarm.law import in_range, in_range_matrix
 from swarm.messages import decode
 from world.link import LinkModel, Node
 
@@ -114,6 +116,12 @@ class Relay:
         self.link_model = link_model
         self.comm_range = float(comm_range)
         self._poses: dict[int, tuple[Point, float]] = {}
+        # The same poses as rows of one array (in the order of ``_ids``, sorted), so that one
+        # message's range check is one vectorised row (swarm.law.in_range_matrix), not n calls.
+        self._ids: list[int] = []
+        self._row: dict[int, int] = {}
+        self._xyz = np.zeros((0, 3))
+        self.known_version = 0  # bumped whenever the set of known agents changes (the world logs it then)
         # (delivery time, insertion counter, delivery): the counter keeps
         # equal times in insertion order, hence FIFO per link.
         self._heap: list[tuple[float, int, Delivery]] = []
@@ -134,11 +142,40 @@ class Relay:
         if held is not None and t < held[1]:
             return
         x, y, z = p
-        self._poses[agent_id] = ((float(x), float(y), float(z)), float(t))
+        point = (float(x), float(y), float(z))
+        self._poses[agent_id] = (point, float(t))
+        row = self._row.get(agent_id)
+        if row is None:
+            self._reindex()
+        else:
+            self._xyz[row] = point
 
     def remove_agent(self, agent_id: int) -> None:
         """Forget an agent (it left): it no longer sends or receives."""
-        self._poses.pop(agent_id, None)
+        if self._poses.pop(agent_id, None) is not None:
+            self._reindex()
+
+    def _reindex(self) -> None:
+        """The known agents changed (rare: a first pose, a departure): rebuild the sorted rows."""
+        self._ids = sorted(self._poses)
+        self._row = {j: r for r, j in enumerate(self._ids)}
+        self._xyz = np.array([self._poses[j][0] for j in self._ids], dtype=float).reshape(len(self._ids), 3)
+        self.known_version += 1
+
+    @property
+    def positions(self) -> np.ndarray:
+        """The known agents' positions, one row each in the order of :attr:`agents` (do not modify)."""
+        return self._xyz
+
+    def within(self, src: int) -> list[int]:
+        """The known agents within ``comm_range`` of ``src`` (itself excluded), sorted: what
+        :func:`swarm.law.in_range` decides pair by pair, in one vectorised row. [] if ``src`` has no pose."""
+        row = self._row.get(src)
+        if row is None:
+            return []
+        hit = in_range_matrix(self._xyz[row:row + 1], self._xyz, self.comm_range)[0]
+        ids = self._ids
+        return [ids[r] for r in np.flatnonzero(hit).tolist() if r != row]
 
     def pose(self, agent_id: int) -> Point | None:
         """Latest known position of an agent, or None."""
@@ -148,7 +185,7 @@ class Relay:
     @property
     def agents(self) -> list[int]:
         """Known agents (those with a pose), sorted."""
-        return sorted(self._poses)
+        return list(self._ids)
 
     # -- sending -------------------------------------------------------------
 
@@ -172,7 +209,8 @@ class Relay:
 
     def send_phi(
         self, src: int, payload: bytes, send_time: float, *, seq: int | None = None,
-        out_of_range: list[int] | None = None, reach: Container[int] | None = None,
+        out_of_range: list[int] | None = None, reach: Collection[int] | None = None,
+        report_range: bool = True,
     ) -> list[Record]:
         """Relay an agent's phi message to every other known agent.
 
@@ -195,6 +233,11 @@ class Relay:
             The receivers within ``comm_range`` of the sender, if the caller
             decided it already for all senders at once (with
             :func:`swarm.law.in_range_matrix` on these poses: the same decision).
+        report_range : bool
+            False: the receivers beyond ``comm_range`` are neither returned nor
+            listed, and only those in range are visited (they are the known
+            agents, :attr:`agents`, less the copies' receivers: a caller that
+            logs who was known, at each :attr:`known_version`, can tell them).
 
         Returns
         -------
@@ -212,14 +255,21 @@ class Relay:
             seq = decode(payload, expect_kind="phi", expect_src=src).seq
         records: list[Record] = []
         held = self._poses.get(src)
-        peers = sorted(j for j in self._poses if j != src)
         if held is None:
             # The medium cannot place the sender, so nobody hears it.
-            for j in peers:
-                records.append(Record("phi", src, j, seq, send_time, "dropped", math.nan, reason="no_pose"))
+            for j in self._ids:
+                if j != src:
+                    records.append(Record("phi", src, j, seq, send_time, "dropped", math.nan, reason="no_pose"))
             return records
         p_src, poses, comm_range = held[0], self._poses, self.comm_range
-        for j in peers:
+        if not report_range:  # only the receivers in range, in receiver order (the seeded draws' order)
+            heard = self.within(src) if reach is None else sorted(j for j in reach if j != src and j in poses)
+            for j in heard:
+                self._schedule("phi", src, j, seq, send_time, math.dist(p_src, poses[j][0]), payload, records)
+            return records
+        for j in self._ids:
+            if j == src:
+                continue
             p_dst = poses[j][0]
             # (eq. 20 exactly as the simulator decides it; ``reach``, if given, decided it so)
             if in_range(p_src, p_dst, comm_range) if reach is None else j in reach:
@@ -264,7 +314,7 @@ class Relay:
             seq, p = msg.seq, msg.p
         p_t = (float(p[0]), float(p[1]), float(p[2]))
         records: list[Record] = []
-        for j in sorted(self._poses):
+        for j in self._ids:
             distance = math.dist(p_t, self._poses[j][0])
             self._schedule("target", "target", j, seq, send_time, distance, payload, records)
         return records

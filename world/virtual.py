@@ -226,14 +226,13 @@ class VirtualDriver:
         for record in records or []:
             w.node.write(record)
 
-    def _reach(self) -> dict[int, set[int]]:
-        """Who is within range of whom, from the poses the relay holds, all at once (what
-        Relay.send_phi would decide pair by pair: swarm.law.in_range_matrix)."""
+    def _reach(self) -> dict[int, list[int]]:
+        """Who is within range of whom (each agent's own id among them), from the poses the relay
+        holds, all at once (what Relay.send_phi would decide pair by pair: swarm.law.in_range_matrix)."""
         relay = self.world.relay
-        ids = sorted(relay.agents)
-        poses = np.array([relay.pose(i) for i in ids], dtype=float).reshape(len(ids), 3)
-        within = in_range_matrix(poses, poses, relay.comm_range)
-        return {i: {ids[b] for b in np.flatnonzero(row)} - {i} for i, row in zip(ids, within)}
+        ids, xyz = relay.agents, relay.positions
+        within = in_range_matrix(xyz, xyz, relay.comm_range)
+        return {i: [ids[b] for b in np.flatnonzero(row).tolist()] for i, row in zip(ids, within)}
 
     def _status(self) -> None:
         now = time.monotonic()
