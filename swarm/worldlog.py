@@ -381,12 +381,13 @@ def _expand_out(
 
 
 def sent_records(records: Iterable[Mapping[str, Any]], typ: str = "phi") -> list[Mapping[str, Any]]:
-    """The ``sent`` records of one type: the messages the world heard.
+    """The ``sent`` records of one type: the messages the world heard, each with its ``range``
+    (:func:`with_range`).
 
     A sent record without a type is a phi (runs recorded before target states
     had sent records of their own).
     """
-    return [r for r in records if r.get("kind") == "sent" and r.get("type", "phi") == typ]
+    return [r for r in with_range(records) if r.get("kind") == "sent" and r.get("type", "phi") == typ]
 
 
 # --------------------------------------------------------------------------

@@ -258,9 +258,10 @@ def test_relaying_only_to_peers_in_range_draws_the_same_fates(seed: int, given_r
     full = scattered(0.5, seed).send_phi(1, phi(1), 0.25)
     relay = scattered(0.5, seed)
     reach = set(relay.within(1)) | {1} if given_reach else None  # (a reach may name the sender itself)
-    lean = relay.send_phi(1, phi(1), 0.25, reach=reach, report_range=False)
-    assert lean == [r for r in full if r.reason != "range"]
-    assert {r.dst for r in full if r.reason == "range"} == set(relay.agents) - {1} - {r.dst for r in lean}
+    lean = relay.phi_copies(1, phi(1), 0.25, seq=0, reach=reach)
+    assert lean.records("phi", 1, 0, 0.25) == [r for r in full if r.reason != "range"]
+    assert {r.dst for r in full if r.reason == "range"} == set(relay.agents) - {1} - set(lean.dst)
+    assert lean.distance == [r.distance for r in full if r.reason != "range"]
 
 
 def test_the_known_version_changes_with_who_is_known_not_with_where() -> None:

@@ -45,7 +45,7 @@ from swarm.scenario import link_fields
 from swarm.transport import options_from_args
 from world.faults import Active, NetworkFaults
 from world.link import LinkModel, LinkParams
-from world.relay import Delivery, Record, Relay
+from world.relay import Copies, Delivery, Relay
 from world.virtual import VirtualDriver, token_item
 
 log = logging.getLogger("world")
@@ -225,35 +225,26 @@ class World:
         self.input_lag = now - msg.t
         payload = M.phi_of(msg)  # all agents hear of a tick is its phi^alpha
         self.counts["sent"] += 1
-        records = self.relay.send_phi(msg.src, payload, now, seq=msg.seq, reach=reach, report_range=False)
-        self._log_sent("phi", msg.src, msg.seq, msg.t, now, records)
+        copies = self.relay.phi_copies(msg.src, payload, now, seq=msg.seq, reach=reach)
+        self._log_sent("phi", msg.src, msg.seq, msg.t, now, copies)
 
     def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
         self.target_p = msg.p
-        records = self.relay.send_target(M.encode(msg), now, seq=msg.seq, p=msg.p)
-        self._log_sent("target", msg.src, msg.seq, msg.t, now, records)
+        copies = self.relay.target_copies(M.encode(msg), now, seq=msg.seq, p=msg.p)
+        self._log_sent("target", msg.src, msg.seq, msg.t, now, copies)
 
-    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float,
-                  records: list[Record]) -> None:
+    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, copies: Copies) -> None:
         """One ``sent`` record for a message: the fate of every copy in range, as parallel arrays;
         before it a ``known`` record whenever the agents the relay knows have changed (the peers
         out of range are those known less the copies' receivers: swarm.worldlog)."""
         if self.relay.known_version != self._known_logged:
             self._known_logged = self.relay.known_version
             self.write({"kind": "known", "t": t_recv, "agents": self.relay.agents})
-        dst: list[int] = []
-        due: list[float | None] = []
-        reason: list[str | None] = []
-        distance: list[float | None] = []
-        for r in records:
-            dst.append(r.dst)
-            due.append(r.delivery_time)
-            reason.append(r.reason)
-            distance.append(_finite_or_none(r.distance))
-            if r.reason is not None:
-                self.dropped[r.reason] = self.dropped.get(r.reason, 0) + 1
+        for why in copies.reason:
+            if why is not None:
+                self.dropped[why] = self.dropped.get(why, 0) + 1
         self.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
-                    "dst": dst, "due": due, "reason": reason, "distance": distance})
+                    "dst": copies.dst, "due": copies.due, "reason": copies.reason, "distance": copies.distance})
 
     def write(self, record: dict[str, Any]) -> None:
         """A record for the log, now, or kept for later while ``deferred`` is a list (the virtual
@@ -365,7 +356,3 @@ class World:
             status["speed"] = now / max(1e-9, time.monotonic() - self.virtual.started_wall)
             status["held"] = held  # the time of scripted faults the launcher has yet to apply
         self.status_pub.put(json.dumps(status).encode())
-
-
-def _finite_or_none(x: float) -> float | None:
-    return x if x == x and abs(x) != float("inf") else None

@@ -21,11 +21,11 @@ from typing import Literal, NamedTuple, TypeAlias
 
 import numpy as np
 
-from swarm.law import in_range, in_range_matrix
+from swarm.law import in_range_matrix
 from swarm.messages import decode
 from world.link import LinkModel, Node
 
-__all__ = ["Delivery", "Kind", "Outcome", "Record", "Relay"]
+__all__ = ["Copies", "Delivery", "Kind", "Outcome", "Record", "Relay"]
 
 Kind: TypeAlias = Literal["phi", "target"]
 Outcome: TypeAlias = Literal["delivered", "dropped"]
@@ -96,6 +96,41 @@ class Delivery(NamedTuple):
     seq: int
     send_time: float
     payload: bytes
+
+
+class Copies:
+    """The fates of one message's copies, as parallel lists with one entry per copy in the relay's
+    order (the columns of the world's ``sent`` record, swarm.worldlog): the receiver, the delivery
+    time (None if dropped), the drop reason (None if scheduled) and the distance (None if unknown).
+    A duplicated copy is two entries for one receiver."""
+
+    __slots__ = ("dst", "due", "reason", "distance")
+
+    def __init__(self) -> None:
+        self.dst: list[int] = []
+        self.due: list[float | None] = []
+        self.reason: list[str | None] = []
+        self.distance: list[float | None] = []
+
+    def add(self, dst: int, due: float | None, reason: str | None, distance: float | None) -> None:
+        self.dst.append(dst)
+        self.due.append(due)
+        self.reason.append(reason)
+        self.distance.append(distance)
+
+    def records(self, kind: Kind, src: Node, seq: int, send_time: float) -> list[Record]:
+        """One :class:`Record` per entry (the second entry of a receiver is the duplicate)."""
+        out: list[Record] = []
+        previous = None
+        for dst, due, reason, distance in zip(self.dst, self.due, self.reason, self.distance):
+            d = math.nan if distance is None else distance
+            if due is None:
+                out.append(Record(kind, src, dst, seq, send_time, "dropped", d, reason=reason))
+            else:
+                out.append(Record(kind, src, dst, seq, send_time, "delivered", d, delivery_time=due,
+                                  duplicate=dst == previous))
+            previous = dst
+        return out
 
 
 class Relay:
@@ -191,28 +226,50 @@ class Relay:
 
     def _schedule(
         self, kind: Kind, src: Node, dst: int, seq: int, send_time: float,
-        distance: float, payload: bytes, records: list[Record],
+        distance: float, payload: bytes, copies: Copies,
     ) -> None:
         cut = self.blocked(src, dst) if self.blocked is not None else None
         fate = cut if cut is not None else self.link_model.transmit(src, dst, distance, send_time)
         if isinstance(fate, str):
-            records.append(Record(kind, src, dst, seq, send_time, "dropped", distance, reason=fate))
+            copies.add(dst, None, fate, distance)
             return
-        for n, time in enumerate(fate):
-            delivery = Delivery(time, kind, src, dst, seq, send_time, payload)
-            heapq.heappush(self._heap, (time, self._counter, delivery))
+        for time in fate:
+            heapq.heappush(self._heap, (time, self._counter, Delivery(time, kind, src, dst, seq, send_time, payload)))
             self._counter += 1
-            records.append(
-                Record(kind, src, dst, seq, send_time, "delivered", distance,
-                       delivery_time=time, duplicate=n > 0)
-            )
+            copies.add(dst, time, None, distance)
+
+    def phi_copies(
+        self, src: int, payload: bytes, send_time: float, *, seq: int,
+        reach: Collection[int] | None = None,
+    ) -> Copies:
+        """Relay an agent's phi message to the known agents within ``comm_range``: the fate of each
+        copy, as the world logs it. Only those in range are visited; the others are the known
+        agents (:attr:`agents`, which changes only with :attr:`known_version`) less the sender and
+        the copies' receivers. ``reach``: the receivers in range, if the caller decided them
+        already for every sender at once (:func:`swarm.law.in_range_matrix` on these poses: the
+        same decision; the sender itself may be among them)."""
+        copies = Copies()
+        held = self._poses.get(src)
+        if held is None:  # the medium cannot place the sender, so nobody hears it
+            for j in self._ids:
+                if j != src:
+                    copies.add(j, None, "no_pose", None)
+            return copies
+        p_src, poses = held[0], self._poses
+        heard = self.within(src) if reach is None else sorted(j for j in reach if j != src and j in poses)
+        for j in heard:  # in receiver order: the order of the seeded draws
+            self._schedule("phi", src, j, seq, send_time, math.dist(p_src, poses[j][0]), payload, copies)
+        return copies
 
     def send_phi(
         self, src: int, payload: bytes, send_time: float, *, seq: int | None = None,
         out_of_range: list[int] | None = None, reach: Collection[int] | None = None,
-        report_range: bool = True,
     ) -> list[Record]:
-        """Relay an agent's phi message to every other known agent.
+        """Relay an agent's phi message to every other known agent, with a record of every copy.
+
+        The same relay as :meth:`phi_copies` (the same fates and draws), with
+        each copy as a :class:`Record` and a ``"range"`` record per peer out
+        of range.
 
         Parameters
         ----------
@@ -227,17 +284,9 @@ class Relay:
             already; otherwise the payload is decoded to find it.
         out_of_range : list of int, optional
             If given, the receivers beyond ``comm_range`` are appended to it
-            instead of being returned as ``"range"`` records (a busy caller
-            that only lists them is spared one object per receiver).
+            instead of being returned as ``"range"`` records.
         reach : container of int, optional
-            The receivers within ``comm_range`` of the sender, if the caller
-            decided it already for all senders at once (with
-            :func:`swarm.law.in_range_matrix` on these poses: the same decision).
-        report_range : bool
-            False: the receivers beyond ``comm_range`` are neither returned nor
-            listed, and only those in range are visited (they are the known
-            agents, :attr:`agents`, less the copies' receivers: a caller that
-            logs who was known, at each :attr:`known_version`, can tell them).
+            As in :meth:`phi_copies`.
 
         Returns
         -------
@@ -253,41 +302,37 @@ class Relay:
         """
         if seq is None:
             seq = decode(payload, expect_kind="phi", expect_src=src).seq
-        records: list[Record] = []
+        copies = self.phi_copies(src, payload, send_time, seq=seq, reach=reach)
+        records = copies.records("phi", src, seq, send_time)
         held = self._poses.get(src)
         if held is None:
-            # The medium cannot place the sender, so nobody hears it.
-            for j in self._ids:
-                if j != src:
-                    records.append(Record("phi", src, j, seq, send_time, "dropped", math.nan, reason="no_pose"))
             return records
-        p_src, poses, comm_range = held[0], self._poses, self.comm_range
-        if not report_range:  # only the receivers in range, in receiver order (the seeded draws' order)
-            heard = self.within(src) if reach is None else sorted(j for j in reach if j != src and j in poses)
-            for j in heard:
-                self._schedule("phi", src, j, seq, send_time, math.dist(p_src, poses[j][0]), payload, records)
+        heard = set(copies.dst)
+        away = [j for j in self._ids if j != src and j not in heard]
+        if out_of_range is not None:
+            out_of_range.extend(away)
             return records
-        for j in self._ids:
-            if j == src:
-                continue
-            p_dst = poses[j][0]
-            # (eq. 20 exactly as the simulator decides it; ``reach``, if given, decided it so)
-            if in_range(p_src, p_dst, comm_range) if reach is None else j in reach:
-                self._schedule("phi", src, j, seq, send_time, math.dist(p_src, p_dst), payload, records)
-            elif out_of_range is not None:
-                out_of_range.append(j)
-            else:
-                records.append(Record("phi", src, j, seq, send_time, "dropped", math.dist(p_src, p_dst), reason="range"))
+        for j in away:
+            records.append(Record("phi", src, j, seq, send_time, "dropped", math.dist(held[0], self._poses[j][0]),
+                                  reason="range"))
+        records.sort(key=lambda r: r.dst)  # (stable: a duplicate stays behind its first copy)
         return records
+
+    def target_copies(self, payload: bytes, send_time: float, *, seq: int, p: Sequence[float]) -> Copies:
+        """Forward the target's state at position ``p`` to every known agent over the target link
+        (no range cutoff; the distance recorded, and given to the link's ``range_loss``, is from the
+        target to the agent): the fate of each copy."""
+        p_t = (float(p[0]), float(p[1]), float(p[2]))
+        copies = Copies()
+        for j in self._ids:
+            self._schedule("target", "target", j, seq, send_time, math.dist(p_t, self._poses[j][0]), payload, copies)
+        return copies
 
     def send_target(
         self, payload: bytes, send_time: float, *, seq: int | None = None,
         p: Sequence[float] | None = None,
     ) -> list[Record]:
-        """Forward the target's state to every known agent over the target link.
-
-        No range cutoff applies; the distance recorded (and given to the
-        link's ``range_loss``) is from the target's position to the agent.
+        """:meth:`target_copies`, with each copy as a :class:`Record`.
 
         Parameters
         ----------
@@ -312,12 +357,7 @@ class Relay:
         if seq is None or p is None:
             msg = decode(payload, expect_kind="target")
             seq, p = msg.seq, msg.p
-        p_t = (float(p[0]), float(p[1]), float(p[2]))
-        records: list[Record] = []
-        for j in self._ids:
-            distance = math.dist(p_t, self._poses[j][0])
-            self._schedule("target", "target", j, seq, send_time, distance, payload, records)
-        return records
+        return self.target_copies(payload, send_time, seq=seq, p=p).records("target", "target", seq, send_time)
 
     # -- receiving -----------------------------------------------------------
 
