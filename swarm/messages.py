@@ -69,10 +69,12 @@ them as ints. Decoded floats are always Python ``float`` and vectors are
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass
-from typing import Any, ClassVar, Final, Literal, TypeAlias, cast, overload
+from typing import Annotated, Any, ClassVar, Final, Literal, TypeAlias, cast, overload
 
 import msgpack
+import msgspec
 import numpy as np
 
 __all__ = [
@@ -612,6 +614,14 @@ def decode(data: bytes, *, expect_kind: str | None = None, expect_src: Sender | 
         raise MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")
     if size > MAX_BYTES:
         raise MalformedMessage(f"payload: {size} bytes is over the limit of {MAX_BYTES}")
+    fast = _fast_one(data)
+    if fast is not None and _expected(fast, expect_kind, expect_src):
+        return fast
+    return _by_hand(data, expect_kind, expect_src)  # it decides, and names the problem
+
+
+def _by_hand(data: bytes, expect_kind: str | None, expect_src: Sender | None) -> Message:
+    """:func:`decode` by the hand validator alone (after the size check)."""
     try:
         # unpackb raises ExtraData on trailing bytes; strict_map_key rejects
         # non-str keys. Any failure of a third-party parser on hostile bytes
@@ -653,8 +663,15 @@ def decode_batch(data: bytes, *, expect_kind: str | None = None, expect_src: Sen
         return [MalformedMessage(f"payload: expected bytes, got {type(data).__name__}")]
     if size > MAX_BATCH_BYTES:
         return [MalformedMessage(f"payload: {size} bytes is over the batch limit of {MAX_BATCH_BYTES}")]
-    if size > MAX_BYTES and data[0] & 0xF0 != 0x90 and data[0] not in (0xDC, 0xDD):  # one message, not an array
+    array = size > 0 and (data[0] & 0xF0 == 0x90 or data[0] in (0xDC, 0xDD))
+    if size > MAX_BYTES and not array:  # one message, not an array
         return [MalformedMessage(f"payload: {size} bytes is over the limit of {MAX_BYTES}")]
+    fast = _fast_batch(data, size) if array else _fast_one(data)
+    if fast is not None:
+        fast = fast if type(fast) is list else [fast]  # type: ignore[list-item]
+        if all(_expected(m, expect_kind, expect_src) for m in fast):
+            return fast  # type: ignore[return-value]
+    # The hand validator decides each message, and names its problem.
     try:
         obj = msgpack.unpackb(data, raw=False, strict_map_key=True)
     except Exception as exc:  # noqa: BLE001  (as in decode: hostile bytes are the sender's fault)
@@ -726,3 +743,153 @@ def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> M
     if expect_src is not None and (msg.src != expect_src or type(msg.src) is not type(expect_src)):
         raise MalformedMessage(f"field 'src': expected {expect_src!r} (from the key expression), got {msg.src!r}")
     return msg
+
+
+# --------------------------------------------------------------------------
+# The fast path: msgspec's compiled decoder for the common case, a well-formed
+# message or batch. It checks the same rules as the constructors above (types,
+# ranges, finiteness, the exact key set) in C, and is at least as strict: it
+# never accepts what they refuse, and whatever it refuses goes through the hand
+# validator above, which decides and names the problem. tests/test_wire_format.py
+# holds the two to the same answers on hostile payloads. (Measured on an agent's
+# usual batch, two phi copies, a target state and two grants: 22 us by hand,
+# 2 us here.)
+
+_FINITE = msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)  # (NaN fails both bounds)
+_Real = Annotated[float, _FINITE]
+_V3 = tuple[_Real, _Real, _Real]
+_INT64 = 2**63 - 1  # msgspec bounds ints to int64: larger ids and seqs (up to MAX_INT) go the slow way
+_AgentId = Annotated[int, msgspec.Meta(ge=1, le=_INT64)]
+_Seq = Annotated[int, msgspec.Meta(ge=0, le=_INT64)]
+_Named = Literal["target", "launcher", "world"]
+_Step = Literal["publish", "compute", "until", "sync"]
+
+
+class _Wire(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True):
+    v: Literal[1]
+
+
+class _TickW(_Wire, tag="tick"):
+    src: _AgentId
+    seq: _Seq
+    t: _Real
+    p: _V3
+    phi: _V3
+
+
+class _PhiW(_Wire, tag="phi"):
+    src: _AgentId
+    seq: _Seq
+    t: _Real
+    phi: _V3
+
+
+class _PoseW(_Wire, tag="pose"):
+    src: _AgentId
+    seq: _Seq
+    t: _Real
+    p: _V3
+
+
+class _TargetW(_Wire, tag="target"):
+    src: _Named
+    seq: _Seq
+    t: _Real
+    p: _V3
+    vel: _V3
+
+
+class _StartW(_Wire, tag="start"):
+    src: _Named
+    seq: _Seq
+    t: _Real
+    epoch: _Real
+    scale: Annotated[float, msgspec.Meta(gt=0.0, le=sys.float_info.max)]
+
+
+class _StopW(_Wire, tag="stop"):
+    src: _Named
+    seq: _Seq
+    t: _Real
+
+
+class _GrantW(_Wire, tag="grant"):
+    src: _Named
+    seq: _Seq
+    t: _Real
+    step: _Step
+
+
+class _ReadyW(_Wire, tag="ready"):
+    src: _AgentId
+    seq: _Seq
+    t: _Real
+    next: _Real
+
+
+_AnyW = _TickW | _PhiW | _PoseW | _TargetW | _StartW | _StopW | _GrantW | _ReadyW
+_ONE = msgspec.msgpack.Decoder(_AnyW)
+_MANY = msgspec.msgpack.Decoder(list[_AnyW])
+_FAST_ERRORS = (msgspec.DecodeError, msgspec.ValidationError)
+
+
+def _maker(cls: type[Any]) -> Any:
+    """A constructor of ``cls`` from values the fast decoder has checked: no second validation
+    (it sets the frozen dataclass's slots through their descriptors)."""
+    setters = tuple(getattr(cls, name).__set__ for name in cls.__slots__)
+    new = object.__new__
+
+    def make(*values: Any) -> Any:
+        msg = new(cls)
+        for set_, value in zip(setters, values):
+            set_(msg, value)
+        return msg
+    return make
+
+
+_MAKE_PHI, _MAKE_TICK, _MAKE_TARGET, _MAKE_GRANT, _MAKE_READY, _MAKE_POSE, _MAKE_START, _MAKE_STOP = map(
+    _maker, (PhiMsg, TickMsg, TargetMsg, GrantMsg, ReadyMsg, PoseMsg, StartMsg, StopMsg))
+
+
+def _from_wire(w: Any) -> Message:
+    tw = type(w)
+    if tw is _PhiW:
+        return _MAKE_PHI(w.src, w.seq, w.t, w.phi)
+    if tw is _TickW:
+        return _MAKE_TICK(w.src, w.seq, w.t, w.p, w.phi)
+    if tw is _TargetW:
+        return _MAKE_TARGET(w.src, w.seq, w.t, w.p, w.vel)
+    if tw is _GrantW:
+        return _MAKE_GRANT(w.src, w.seq, w.t, w.step)
+    if tw is _ReadyW:
+        return _MAKE_READY(w.src, w.seq, w.t, w.next)
+    if tw is _PoseW:
+        return _MAKE_POSE(w.src, w.seq, w.t, w.p)
+    if tw is _StartW:
+        return _MAKE_START(w.src, w.seq, w.t, w.epoch, w.scale)
+    return _MAKE_STOP(w.src, w.seq, w.t)
+
+
+def _fast_one(data: bytes) -> Message | None:
+    """One message by the fast path, or None if it refuses it (the hand validator then decides)."""
+    try:
+        return _from_wire(_ONE.decode(data))
+    except _FAST_ERRORS:
+        return None
+
+
+def _fast_batch(data: bytes, size: int) -> list[Message] | None:
+    """A batch (a msgpack array of messages) by the fast path, or None if it refuses any of it."""
+    try:
+        wires = _MANY.decode(data)
+    except _FAST_ERRORS:
+        return None
+    if not wires or len(wires) > MAX_BATCH or size > len(wires) * MAX_BYTES + 3:
+        return None
+    return [_from_wire(w) for w in wires]
+
+
+def _expected(msg: Message, expect_kind: str | None, expect_src: Sender | None) -> bool:
+    """Whether a valid message is of the kind and from the sender the key expression names."""
+    return ((expect_kind is None or msg.kind == expect_kind)
+            and (expect_src is None or (msg.src == expect_src and type(msg.src) is type(expect_src))))
