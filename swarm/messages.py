@@ -769,62 +769,51 @@ class _Wire(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True):
     v: Literal[1]
 
 
-class _TickW(_Wire, tag="tick"):
+class _FromAgent(_Wire):  # the header of an agent's message
     src: _AgentId
     seq: _Seq
     t: _Real
-    p: _V3
-    phi: _V3
 
 
-class _PhiW(_Wire, tag="phi"):
-    src: _AgentId
-    seq: _Seq
-    t: _Real
-    phi: _V3
-
-
-class _PoseW(_Wire, tag="pose"):
-    src: _AgentId
-    seq: _Seq
-    t: _Real
-    p: _V3
-
-
-class _TargetW(_Wire, tag="target"):
+class _FromNamed(_Wire):  # the header of a named sender's message
     src: _Named
     seq: _Seq
     t: _Real
+
+
+class _TickW(_FromAgent, tag="tick"):
+    p: _V3
+    phi: _V3
+
+
+class _PhiW(_FromAgent, tag="phi"):
+    phi: _V3
+
+
+class _PoseW(_FromAgent, tag="pose"):
+    p: _V3
+
+
+class _ReadyW(_FromAgent, tag="ready"):
+    next: _Real
+
+
+class _TargetW(_FromNamed, tag="target"):
     p: _V3
     vel: _V3
 
 
-class _StartW(_Wire, tag="start"):
-    src: _Named
-    seq: _Seq
-    t: _Real
+class _StartW(_FromNamed, tag="start"):
     epoch: _Real
     scale: Annotated[float, msgspec.Meta(gt=0.0, le=sys.float_info.max)]
 
 
-class _StopW(_Wire, tag="stop"):
-    src: _Named
-    seq: _Seq
-    t: _Real
+class _StopW(_FromNamed, tag="stop"):
+    pass
 
 
-class _GrantW(_Wire, tag="grant"):
-    src: _Named
-    seq: _Seq
-    t: _Real
+class _GrantW(_FromNamed, tag="grant"):
     step: _Step
-
-
-class _ReadyW(_Wire, tag="ready"):
-    src: _AgentId
-    seq: _Seq
-    t: _Real
-    next: _Real
 
 
 _AnyW = _TickW | _PhiW | _PoseW | _TargetW | _StartW | _StopW | _GrantW | _ReadyW
