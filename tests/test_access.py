@@ -54,6 +54,8 @@ ALLOWED: dict[str, dict[str, set[str]]] = {
                  "ask": set()},
 }
 SETTLE = 0.5  # s for declarations to reach the router and the other side
+EVERY_REPLY = zenoh.ConsolidationMode.NONE  # (the witness answers its own queries too: no reply may hide another)
+ASK = 5.0  # s a query may wait for its answer: only an allowed one waits (a refused query has no route), and only under load
 
 
 @pytest.fixture(scope="module")
@@ -121,10 +123,10 @@ def test_each_identity_may_do_what_its_role_needs_and_nothing_else(
             me.put(key, user.encode())
             witness.put(key, b"witness")
         for name, key in QUERIES.items():
-            for reply in me.get(key, timeout=1.0):
+            for reply in me.get(key, timeout=ASK, consolidation=EVERY_REPLY):
                 if reply.ok is not None and reply.ok.payload.to_bytes() == b"witness":
                     saw("ask", name)
-            for reply in witness.get(key, timeout=1.0):
+            for reply in witness.get(key, timeout=ASK, consolidation=EVERY_REPLY):
                 if reply.ok is not None and reply.ok.payload.to_bytes() == user.encode():
                     saw("serve", name)
         time.sleep(SETTLE)

@@ -1,0 +1,122 @@
+"""This code against another commit's, interleaved: the same ``swarm run``, alternately on each.
+
+On a shared machine the load swings more between two minutes than most
+changes move a figure, so a change is measured against its predecessor in
+alternating rounds, never against a number from another day. The other
+commit is checked out with ``git worktree`` into a temporary folder and put
+first on ``PYTHONPATH`` (the launcher's children inherit it), so both run in
+the same virtualenv, with the same dependencies.
+
+Each round runs the command once on each side (the order alternates) and
+reads from the run directory:
+
+* the manifest's speed-up (simulated over wall seconds, virtual time) and
+  status;
+* CPU per agent tick and the world's CPU per instant, from each process's
+  own start and stop events (every thread, Zenoh's too), over the ticks the
+  agents logged and the distinct tick times;
+* the logs' size.
+
+It prints one line per run and then, per figure, each side's median and the
+median of the rounds' ratios (this / other).
+
+    python -m benchmarks.versus 56ae604 --rounds 3
+    python -m benchmarks.versus HEAD~2 --rounds 2 -- paper-case2 --set agents.count=30 --set time.clock=wall
+
+After ``--`` come ``swarm run``'s scenario and flags (default: n = 50 at 50 Hz
+in virtual time, d = 0.5, 10 s, the case of ``benchmarks.virtual_speed``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from benchmarks.emulator import _cpu
+from swarm.logfile import iter_jsonl
+
+REPO = Path(__file__).resolve().parent.parent
+DEFAULT_RUN = ["paper-case2", "--set", "agents.positions=[]", "--set", "agents.count=50", "--set", "law.delta=0.05",
+               "--set", "law.delta0=0.1", "--set", "time.clock=virtual", "--set", "time.duration=10"]
+FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "log_mb")
+RUN_TIMEOUT = 900.0  # wall s for one run
+
+
+def measure(run_dir: Path) -> dict[str, Any]:
+    """The figures of one finished run directory."""
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    logs = run_dir / "logs"
+    agent_cpu, ticks, times = 0.0, 0, set()
+    for log in sorted(logs.glob("agent-*.jsonl")):
+        events = []
+        for record in iter_jsonl(log):
+            if record.get("kind") == "tick":
+                ticks += 1
+                times.add(record["t"])
+            elif record.get("kind") == "event":
+                events.append(record)
+        agent_cpu += _cpu(events, log.stem)
+    world = [r for r in iter_jsonl(logs / "world.jsonl") if r.get("kind") == "event"]
+    return {
+        "status": manifest.get("status"),
+        "speed_up": float(manifest.get("speed", {}).get("speed_up", float("nan"))),
+        "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
+        "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
+        "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl")) / 1e6,
+    }
+
+
+def run_once(run_args: list[str], out: Path, pythonpath: str | None) -> dict[str, Any]:
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    done = subprocess.run([sys.executable, "-m", "swarm", "run", *run_args, "--quiet", "--out", str(out)],
+                          env=env, cwd=out.parent, capture_output=True, text=True, timeout=RUN_TIMEOUT)
+    if not (out / "manifest.json").is_file():
+        raise RuntimeError(f"swarm run left no manifest (exit {done.returncode}): {done.stderr[-1500:]}")
+    return measure(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.versus", description=__doc__.split("\n\n")[0])
+    parser.add_argument("rev", help="the other commit (anything git rev-parse takes)")
+    parser.add_argument("--rounds", type=int, default=3, help="rounds, each one run per side (default 3)")
+    parser.add_argument("run", nargs="*", help="after --: swarm run's scenario and flags")
+    args = parser.parse_args(argv)
+    run_args = args.run or DEFAULT_RUN
+    with tempfile.TemporaryDirectory(prefix="swarm-versus-") as tmp:
+        other = Path(tmp) / "other"
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(other), args.rev],
+                       check=True, capture_output=True)
+        try:
+            rows: dict[str, list[dict[str, Any]]] = {"other": [], "this": []}
+            for r in range(args.rounds):
+                for side in (("other", "this") if r % 2 == 0 else ("this", "other")):
+                    out = Path(tmp) / f"{side}-{r}"
+                    row = run_once(run_args, out, str(other) if side == "other" else None)
+                    rows[side].append(row)
+                    shutil.rmtree(out, ignore_errors=True)
+                    print(f"round {r + 1} {side:5s} " + "  ".join(f"{k} {row[k]:.3f}" for k in FIGURES)
+                          + f"  status {row['status']}", flush=True)
+        finally:
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(other)], capture_output=True)
+    print(f"\n| figure | {args.rev} (median) | this (median) | median ratio this / {args.rev} |\n|---|---:|---:|---:|")
+    for k in FIGURES:
+        a, b = [x[k] for x in rows["other"]], [x[k] for x in rows["this"]]
+        ratios = [y / x for x, y in zip(a, b) if x]
+        print(f"| {k} | {statistics.median(a):.3f} | {statistics.median(b):.3f} | "
+              f"{statistics.median(ratios):.3f} |" if ratios else f"| {k} | - | - | - |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
