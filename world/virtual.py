@@ -60,6 +60,7 @@ class VirtualDriver:
         self.target_until = -math.inf
         self.answers: dict[int, tuple[M.TickMsg | M.PoseMsg, M.ReadyMsg]] = {}
         self.granted: set[int] = set()  # agents granted the publish step of the current instant
+        self.awaited: set[int] = set()  # of those, the live ones whose answer has not come (checked per input)
         self._pending_tick: dict[int, M.TickMsg | M.PoseMsg] = {}  # each answer's first half
         self._outbox: dict[int, list[bytes]] = {}  # per agent: copies and grants for the next put
         # Scripted faults: the run holds at each of their times until the launcher has applied them.
@@ -109,6 +110,7 @@ class VirtualDriver:
                         node.refuse(key, f"field 'next': {msg.next!r} is not after t = {self.clock.t!r}")
                     else:
                         self.answers[msg.src] = (tick, msg)
+                        self.awaited.discard(msg.src)
                 else:
                     self._pending_tick[msg.src] = msg
 
@@ -159,6 +161,7 @@ class VirtualDriver:
             i = int(ident)
             if not present:
                 self.alive.discard(i)
+                self.awaited.discard(i)
                 self.next_tick.pop(i, None)
             elif i not in self.alive:  # a restart: it rejoins at its next tick on the grid
                 self.alive.add(i)
@@ -271,12 +274,12 @@ class VirtualDriver:
                 w._clear_due(T)
                 # (the agents granted: those alive now, whose token did not go meanwhile)
                 self.granted = {i for i in self.alive if self.next_tick.get(i) == T}
+                self.awaited = set(self.granted)
                 self.answers = {}
                 grant = self._grant(T, "publish")
                 self._deliver(T, {i: grant for i in self.granted})
             self._flush()
-            self._wait_for(lambda: all(i in self.answers or i not in self.alive for i in self.granted),
-                           lambda: "agents " + ", ".join(str(i) for i in sorted(self.granted - set(self.answers))))
+            self._wait_for(lambda: not self.awaited, lambda: "agents " + ", ".join(map(str, sorted(self.awaited))))
             with w.lock:
                 answered = sorted(i for i in self.answers if i in self.alive)
                 for i in answered:
