@@ -171,9 +171,24 @@ def gradients(out: L.LawOutput, prm: L.LawParams) -> tuple[np.ndarray, np.ndarra
 def assert_orthogonal(a: np.ndarray, b: np.ndarray, what: str, noise: float = 0.0) -> None:
     """Rows of a and b orthogonal; ``noise`` is the rounding floor of a's norm
     (for a vector obtained by cancellation, such as u2 + k2 grad V2)."""
+    # Each row divided by its largest component first: orthogonality is about directions, and a
+    # tiny vector (Hypothesis found one of 1e-194) would otherwise square to a norm of 0.
+    sa = np.max(np.abs(a), axis=1, keepdims=True)
+    sb = np.max(np.abs(b), axis=1, keepdims=True)
+    sa, sb = np.where(sa > 0, sa, 1.0), np.where(sb > 0, sb, 1.0)
+    a, b = a / sa, b / sb
     dots = np.einsum("ij,ij->i", a, b)
-    scale = (np.linalg.norm(a, axis=1) + noise) * np.linalg.norm(b, axis=1)
+    scale = (np.linalg.norm(a, axis=1) + noise / sa[:, 0]) * np.linalg.norm(b, axis=1)
     assert np.all(np.abs(dots) <= 1e-9 * scale), f"{what}: cosines {dots / (scale + 1e-300)}"
+
+
+def test_the_orthogonality_check_sees_directions_of_tiny_vectors() -> None:
+    # The case Hypothesis found: grad V3 of 1e-194, whose squared norm underflows to 0.
+    a = np.array([[-1.35775805e-001, -5.48737935e-090, 6.73959332e-001]])
+    tiny = np.array([[-2.60663171e-194, 4.27562553e-284, -5.25131860e-195]])
+    assert_orthogonal(a, tiny, "tiny")
+    with pytest.raises(AssertionError):
+        assert_orthogonal(a, np.array([[1e-194, 0.0, 1e-194]]), "tiny, not orthogonal")
 
 
 @FAST
