@@ -336,6 +336,25 @@ def middle_tick(run: Path, agent: int) -> tuple[int, dict[str, Any]]:
     return n + 1, recs[n]
 
 
+def used_tick(run: Path, sender: int, users: tuple[int, ...]) -> tuple[int, dict[str, Any]]:
+    """(line, record) of a tick of ``sender``, from the middle of its log on, whose phi each of ``users``
+    took in and used: the first of their ticks to receive the copy got no newer one from ``sender`` with
+    it, and counted ``sender`` a neighbour. (On a loaded host two copies can come within one tick, and
+    then the older is never used.)"""
+    recs = read(run / "logs" / f"agent-{sender}.jsonl")
+    others = [[r for r in read(run / "logs" / f"agent-{i}.jsonl") if r["kind"] == "tick"] for i in users]
+    for n in range(tick_index(recs), len(recs)):
+        if recs[n]["kind"] == "tick" and all(_used(ticks, sender, recs[n]["k"]) for ticks in others):
+            return n + 1, recs[n]
+    pytest.fail(f"no tick of agent {sender} whose phi agents {users} all used")
+
+
+def _used(ticks: list[dict[str, Any]], sender: int, k: int) -> bool:
+    """Whether the first of ``ticks`` to take in ``sender``'s copy of tick ``k`` used it."""
+    took = next((r for r in ticks if any(c[:2] == [sender, k] for c in r["rx"])), None)
+    return took is not None and sender in took["nbrs"] and not any(c[0] == sender and c[1] > k for c in took["rx"])
+
+
 @pytest.mark.e2e
 def test_a_changed_u_is_named(plain: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     line, rec = middle_tick(plain, 2)
@@ -353,13 +372,13 @@ def test_a_changed_u_is_named(plain: Path, tmp_path: Path, capsys: pytest.Captur
 def test_a_changed_phi_is_found_where_it_was_used(plain: Path, tmp_path: Path) -> None:
     """Agent 2's phi of tick K, changed in its own record: agent 2 still replays (its law does not read its
     own record's phi), and the divergence is at the first tick of another agent that used that copy."""
-    _, rec = middle_tick(plain, 2)
+    _, rec = used_tick(plain, 2, (1, 3))
     seq = rec["k"]
     first = []
     for i in (1, 3):
         recs = read(plain / "logs" / f"agent-{i}.jsonl")
         took = next(r for r in recs if r["kind"] == "tick" and any(c[:2] == [2, seq] for c in r["rx"]))
-        assert 2 in took["nbrs"]  # no loss, no reordering: the copy is the newest heard, and fresh
+        assert 2 in took["nbrs"]  # (used_tick chose a copy the newest heard, and fresh)
         first.append((took["t"], i, took["k"]))
     t, agent, k = min(first)
     phi = [rec["phi"][0], rec["phi"][1] + 1e-4, rec["phi"][2]]
@@ -390,7 +409,7 @@ def test_a_missing_record_is_bad_input(plain: Path, tmp_path: Path, capsys: pyte
     assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl:")
     assert f"target state seq {seq}, which the target's log does not have" in err
     # A tick of agent 2 whose phi the others used.
-    _, rec = middle_tick(plain, 2)
+    _, rec = used_tick(plain, 2, (1, 3))
     run = tampered(plain, tmp_path / "no-tick", "agent-2", lambda n, r: None if r.get("k") == rec["k"] else r)
     code, _, err = swarm_replay(run, capsys)
     assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl:")
