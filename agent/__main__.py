@@ -1,7 +1,6 @@
 """``python -m agent --run-dir DIR --id I`` (started by ``swarm run``)."""
 
-import sys
-
 from agent.process import main
+from swarm.node import exit_process
 
-sys.exit(main())
+exit_process(main())

@@ -102,6 +102,7 @@ class ExternalLauncher(Launcher):
     """
 
     children: list[RemoteChild]  # type: ignore[assignment]
+    spawns_children = False
 
     def _spawn(self, endpoint: str) -> None:
         specs: list[tuple[str, str, int | str]] = [("world", "world", "world"), ("target", "target", "target")]

@@ -45,6 +45,7 @@ from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
 from swarm.fault_control import FaultControl
+from swarm.forkserver import ForkServer
 from swarm.logfile import JsonlWriter
 from swarm.overload import Overload, suggested_scale
 from swarm.procs import Child, describe_status, stop_all
@@ -184,6 +185,8 @@ def twin_and_compare(sc: Scenario, run_path: Path) -> Path:
 
 
 class Launcher:
+    spawns_children = True  # it starts the processes itself (not so with --external)
+
     def __init__(
         self, scenario: Scenario, run: rundir.RunDir, opts: TransportOptions, *,
         ready_timeout: float = READY_TIMEOUT, status: bool = True, auth: bool = True,
@@ -212,12 +215,15 @@ class Launcher:
         self._cpu_at_start = (0.0, 0.0)  # (machine busy, this run's) CPU seconds at the start
         self.virtual = scenario.raw["time"]["clock"] == "virtual"
         self._released = -math.inf  # virtual time: the latest hold of the world released
+        self.forks: ForkServer | None = None  # what starts the processes warm (swarm.forkserver)
 
     # -- the whole run -------------------------------------------------------
     def run(self) -> int:
         previous = {sig: signal.signal(sig, self._on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         t0 = psutil.Process().create_time()
         status = "failed"
+        # (started first: it imports the programs while the router starts)
+        self.forks = ForkServer.start() if self.spawns_children else None
         try:
             with self._session() as (session, endpoint):
                 self._event("router", endpoint=endpoint, access=self._access(endpoint))
@@ -234,6 +240,8 @@ class Launcher:
                 self._stop_children(session)
         finally:
             stop_all(self.children, grace=0.0)  # no-op when already stopped; never leave one behind
+            if self.forks is not None:
+                self.forks.close()
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
             status = self._finish(status)
@@ -288,7 +296,7 @@ class Launcher:
         ] + [(f"agent-{i}", "agent", i, ["-m", "agent", "--id", str(i)]) for i in range(1, self.sc.n + 1)]
         for name, role, ident, module in specs:
             child = Child(name, role, ident, [sys.executable, *module, *base], self.run_dir.logs / f"{name}.out")
-            child.start()
+            child.start(self.forks)
             self.children.append(child)
             self._event("spawn", name=name, pid=child.pid)
         self.run_dir.update(processes=[c.manifest_entry() for c in self.children])
@@ -444,7 +452,7 @@ class Launcher:
         name = f"agent-{agent}.r{restarts}"
         args = [*old.args, "--resume"] if "--resume" not in old.args else list(old.args)
         child = Child(name, "agent", agent, args, self.run_dir.logs / f"{name}.out")
-        child.start()
+        child.start(self.forks)
         self.children.append(child)
         self._event("spawn", name=name, pid=child.pid, restart=True)
         self.run_dir.update(processes=[c.manifest_entry() for c in self.children])

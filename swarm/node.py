@@ -20,11 +20,13 @@ full), and never stops the process.
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import logging
 import math
 import os
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -32,7 +34,7 @@ from collections.abc import Callable, Collection
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
 import zenoh
 
@@ -88,7 +90,10 @@ class Node:
     ) -> None:
         self.role = role
         self.ident = ident
-        self.run: RunDir = open_existing(run_dir)
+        try:
+            self.run: RunDir = open_existing(run_dir)
+        except FileNotFoundError as exc:  # (what --run-dir names is not one: said, not a traceback)
+            raise SystemExit(f"{role} {ident}: --run-dir {exc}") from None
         self.scenario: Scenario = load(run_dir / "scenario.toml")
         self.keys = Keys(self.run.run_id)
         try:  # the run's own credentials and TLS authority, unless the caller brought its own
@@ -455,3 +460,15 @@ def _undeclare(entity: Any) -> None:
             return
         except RuntimeError:  # "Already borrowed": its callback is still running on a Zenoh thread
             time.sleep(0.01)
+
+
+def exit_process(code: int) -> NoReturn:
+    """End an emulator process once its ``main`` has returned: its log and Zenoh session are
+    closed, so only the interpreter's teardown is left, which is skipped (as
+    multiprocessing's children do). Fifty processes tearing down numpy and Zenoh at once on
+    two cores kept a run's last process alive about a second after its log was closed."""
+    atexit._run_exitfuncs()  # (logging's flush among them)
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)

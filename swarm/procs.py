@@ -7,6 +7,7 @@ and stopping a child's group also stops anything the child started.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -16,6 +17,10 @@ from pathlib import Path
 from typing import IO, Any
 
 import psutil
+
+from swarm.forkserver import ForkedProcess, ForkError, ForkServer
+
+log = logging.getLogger("swarm.run")
 
 
 EXIT_NO_START = 3  # an emulator process (swarm.node) that never got a start message
@@ -46,7 +51,7 @@ class Child:
     args: list[str]
     output: Path
     env: dict[str, str] | None = None
-    proc: subprocess.Popen[bytes] | None = field(default=None, repr=False)
+    proc: subprocess.Popen[bytes] | ForkedProcess | None = field(default=None, repr=False)
     started: float | None = None
     stopped: float | None = None
     died_early: bool = False  # exited before the launcher asked it to stop
@@ -54,14 +59,22 @@ class Child:
     cpu: float = 0.0  # CPU seconds used, as last sampled (sample_cpu) while it ran
     _out: IO[bytes] | None = field(default=None, repr=False)
 
-    def start(self) -> None:
+    def start(self, forks: ForkServer | None = None) -> None:
+        """Start it: forked by ``forks`` if it is one of the programs that starts (swarm.forkserver),
+        else cold, with ``Popen``."""
+        self.started = time.time()
+        if forks is not None and self.env is None and forks.can_start(self.args):
+            try:
+                self.proc = forks.spawn(self.args, self.output)
+                return
+            except ForkError as exc:
+                log.warning("%s: %s; starting it cold", self.name, exc)
         self.output.parent.mkdir(parents=True, exist_ok=True)
         self._out = self.output.open("ab")
         self.proc = subprocess.Popen(
             self.args, stdout=self._out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
             start_new_session=True, env=self.env,
         )
-        self.started = time.time()
 
     @property
     def pid(self) -> int | None:

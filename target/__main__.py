@@ -1,7 +1,6 @@
 """``python -m target --run-dir DIR`` (started by ``swarm run``)."""
 
-import sys
-
 from target.process import main
+from swarm.node import exit_process
 
-sys.exit(main())
+exit_process(main())

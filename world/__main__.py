@@ -1,7 +1,6 @@
 """``python -m world --run-dir DIR`` (started by ``swarm run``)."""
 
-import sys
-
 from world.process import main
+from swarm.node import exit_process
 
-sys.exit(main())
+exit_process(main())
