@@ -15,7 +15,8 @@ reads from the run directory:
 * CPU per agent tick and the world's CPU per instant, from each process's
   own start and stop events (every thread, Zenoh's too), over the ticks the
   agents logged and the distinct tick times;
-* the logs' size.
+* the logs' size;
+* all-ready (the manifest's ``ready_after``) and the whole command's wall time.
 
 It prints one line per run and then, per figure, each side's median and the
 median of the rounds' ratios (this / other).
@@ -37,6 +38,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +48,7 @@ from swarm.logfile import iter_jsonl
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_RUN = ["paper-case2", "--set", "agents.positions=[]", "--set", "agents.count=50", "--set", "law.delta=0.05",
                "--set", "law.delta0=0.1", "--set", "time.clock=virtual", "--set", "time.duration=10"]
-FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "log_mb")
+FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "log_mb", "ready_s", "command_s")
 RUN_TIMEOUT = 900.0  # wall s for one run
 
 
@@ -71,10 +73,12 @@ def measure(run_dir: Path) -> dict[str, Any]:
         "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
         "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
         "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl")) / 1e6,
+        "ready_s": float(manifest.get("ready_after", float("nan"))),
     }
 
 
 def run_once(run_args: list[str], out: Path, pythonpath: str | None) -> dict[str, Any]:
+    start = time.monotonic()
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
     if pythonpath:
@@ -83,7 +87,7 @@ def run_once(run_args: list[str], out: Path, pythonpath: str | None) -> dict[str
                           env=env, cwd=out.parent, capture_output=True, text=True, timeout=RUN_TIMEOUT)
     if not (out / "manifest.json").is_file():
         raise RuntimeError(f"swarm run left no manifest (exit {done.returncode}): {done.stderr[-1500:]}")
-    return measure(out)
+    return {**measure(out), "command_s": time.monotonic() - start}
 
 
 def main(argv: list[str] | None = None) -> int:
