@@ -49,6 +49,8 @@ class AgentCore:
         self.scenario = scenario
         self.params = scenario.law
         self.freshness = float(scenario.raw["agents"]["freshness"])
+        self.n = scenario.n
+        self.rate = float(scenario.raw["time"]["control_rate"])  # the nominal one: a message's seq per second
         self.p = np.array(scenario.positions[ident - 1] if position is None else position, dtype=float)
         self.heard: dict[int, Heard] = {}
         self.target: TargetMsg | None = None
@@ -64,8 +66,7 @@ class AgentCore:
     def check_phi(self, msg: PhiMsg, now: float) -> str | None:
         """Why a delivered phi^alpha cannot be a neighbour's, or None (swarm.plausible): a unit
         vector in the target plane, from an agent of this run, sent by now."""
-        rate = float(self.scenario.raw["time"]["control_rate"])
-        return (plausible.agent_id(msg.src, self.scenario.n) or plausible.ahead(msg.t, msg.seq, rate, now)
+        return (plausible.agent_id(msg.src, self.n) or plausible.ahead(msg.t, msg.seq, self.rate, now)
                 or plausible.bearing(msg.phi, self.params.alpha))
 
     def check_target(self, msg: TargetMsg, now: float) -> str | None:

@@ -71,7 +71,9 @@ class AgentProcess:
     def __init__(self, node: Node, position: np.ndarray | None = None) -> None:
         self.node = node
         self.core = AgentCore(node.ident, node.scenario, position)  # type: ignore[arg-type]
-        self.rate = float(node.scenario.raw["time"]["control_rate"])
+        self.nominal_rate = float(node.scenario.raw["time"]["control_rate"])
+        self.rate = self.nominal_rate  # (a slow fault changes it)
+        self.phase = float(node.scenario.phase_offsets[cast(int, node.ident) - 1])  # its clock's offset, time.phase
         self.faults: dict[str, tuple[F.Fault, float]] = {}  # id -> (fault, applied at)
         # Fault requests and the world's token come on Zenoh's threads: handed to the tick through a queue,
         # ("fault", request, the queue for its reply) or ("end", None, None).
@@ -180,7 +182,7 @@ class AgentProcess:
     def _configure(self) -> None:
         """Rate, clock offset and extra disturbance from the active faults, in the order applied,
         each by its kind's effect (EFFECTS; of two rates or offsets the last applied holds)."""
-        levers = Levers(float(self.node.scenario.raw["time"]["control_rate"]))
+        levers = Levers(self.nominal_rate)
         for fault, _ in self.faults.values():
             EFFECTS[fault.spec.effect](levers, fault)
         self.rate = levers.rate
@@ -195,8 +197,7 @@ class AgentProcess:
         sc = self.node.scenario
         # The first command is computed 50 ms (wall) before the epoch: see Node.run_periodic.
         ahead = 0.05 * float(sc.raw["time"]["scale"])
-        phase = float(sc.phase_offsets[cast(int, self.node.ident) - 1])
-        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead, phase=phase)
+        self.node.run_periodic(lambda: self.rate, self._tick, until=sc.duration, first_ahead=ahead, phase=self.phase)
         if self.node.stop_reason == "duration reached":
             self._drain()
 
@@ -323,9 +324,8 @@ class AgentProcess:
             return
         self._clear_due(grant.t, now)
         now = clock.now()  # (a skew may have ended: the tick's publish and compute share one time)
-        dt = sc.control_dt
-        phase = float(sc.phase_offsets[i - 1])
-        nominal = self.rate == float(sc.raw["time"]["control_rate"])
+        dt, phase = sc.control_dt, self.phase
+        nominal = self.rate == self.nominal_rate
         # Its index on the time grid (a pause skips some), or one more under a slow-down fault.
         self.k = round((grant.t - phase) / dt) if nominal or self.k is None else self.k + 1
         self.core.move(now)

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import json
 import os
 import signal
@@ -150,7 +151,11 @@ def serve(requests: IO[bytes], replies: int) -> None:
     """Answer requests until the end of input (the launcher closed it, or is gone)."""
     import importlib
 
+    # What Python's gc docs advise before forking without exec: the imported objects frozen out of
+    # the collector's reach, so that a child's collections do not write to (and so copy) their pages.
+    gc.disable()
     mains = {name: importlib.import_module(f"{name}.process").main for name in PROGRAMS}
+    gc.freeze()
     for line in requests:
         try:
             request = json.loads(line)
@@ -193,6 +198,7 @@ def _child(main: Any, module: str, argv: list[str], out: int, replies: int) -> N
     """In the new process: its own session, its output in its file, then the program."""
     code = 1
     try:
+        gc.enable()
         os.setsid()
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
