@@ -45,6 +45,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import resource
 import shutil
@@ -340,6 +341,9 @@ def table(results: dict[str, list[dict[str, Any]]]) -> str:
     spread = any(len(r) > 1 for r in results.values())
 
     def cell(xs: list[float], fmt: str) -> str:
+        xs = [x for x in xs if not math.isnan(x)]  # (no steady speed-up: a run too short for 3 statuses)
+        if not xs:
+            return "-"
         med, lo, hi = _summary(xs)
         return fmt.format(med) + (f" ({fmt.format(lo)}-{fmt.format(hi)})" if spread and lo != hi else "")
 
