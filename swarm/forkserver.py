@@ -16,7 +16,9 @@ multiprocessing's forkserver does.
   status as it would a child's own (:class:`ForkedProcess`, the part of
   ``subprocess.Popen`` the launcher uses).
 * A child is in a session of its own, its output appended to its ``.out``
-  file, stdin on /dev/null: as ``procs.Child`` starts one with ``Popen``.
+  file, stdin on /dev/null: as ``procs.Child`` starts one with ``Popen``. Its
+  process title is the command line it would have had (``setproctitle``), so
+  ``ps``, ``top`` and py-spy name it.
 
 ``SWARM_SPAWN=exec`` starts every process cold instead (and so does any
 platform without a subreaper).
@@ -33,6 +35,7 @@ import ctypes
 import gc
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -40,6 +43,8 @@ import time
 import traceback
 from pathlib import Path
 from typing import IO, Any
+
+import setproctitle
 
 PROGRAMS = ("agent", "world", "target")  # what the server forks: ``python -m <one of these>``
 PR_SET_CHILD_SUBREAPER = 36  # linux/prctl.h
@@ -210,6 +215,8 @@ def _child(main: Any, module: str, argv: list[str], out: int, replies: int) -> N
         signal.signal(signal.SIGINT, signal.default_int_handler)
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         sys.argv = [f"python -m {module}", *argv]
+        # (ps, top, py-spy and the benchmarks' psutil see the command a cold start would have had)
+        setproctitle.setproctitle(shlex.join([sys.executable, "-m", module, *argv]))
         from swarm.node import exit_process
 
         exit_process(main(argv))

@@ -20,6 +20,7 @@ from swarm.forkserver import ForkServer
 
 DRIVER = r"""
 import json, os, signal, subprocess, sys, time
+import psutil
 from pathlib import Path
 from swarm import rundir
 from swarm.forkserver import ForkServer
@@ -42,9 +43,10 @@ forks.proc.stdin.flush()
 said["bad request"] = json.loads(forks.proc.stdout.readline())
 
 with start_router() as (session, endpoint):
-    agent = forks.spawn([py, "-m", "agent", "--run-dir", str(run.path), "--id", "1", "--connect", endpoint],
-                        tmp / "agent.out")
+    command = [py, "-m", "agent", "--run-dir", str(run.path), "--id", "1", "--connect", endpoint]
+    agent = forks.spawn(command, tmp / "agent.out")
     time.sleep(1.0)  # (it waits for a start message that never comes)
+    said["named as started"] = psutil.Process(agent.pid).cmdline() == command
     said["running"] = agent.poll()
     said["own session"] = os.getsid(agent.pid) == agent.pid
     said["parent is the launcher"] = int(open(f"/proc/{agent.pid}/stat").read().rsplit(")", 1)[1].split()[1]) == os.getpid()
@@ -83,6 +85,7 @@ def test_a_forked_agent_is_the_launchers_child_in_its_own_session(driven: tuple[
     said, tmp = driven
     assert said["running"] is None and said["timeout"]
     assert said["own session"] and said["parent is the launcher"]
+    assert said["named as started"]  # (ps, top, py-spy and psutil see its own command line)
     assert said["terminated"] == 0  # its SIGTERM handler stopped it, as a cold agent's does
     assert "Traceback" not in (tmp / "agent.out").read_text()
 
