@@ -16,7 +16,10 @@ the copies per message the real world made. From the run's logs:
   send-to-publication time (it has no delay). Agents take their input in at
   their ticks, so the receive time in their logs is a tick time;
 * copies per second delivered; the ``swarm check`` result; log bytes per
-  agent-second; all-ready time; RSS per agent.
+  agent-second; all-ready time; RSS per agent, and its PSS (shared pages split
+  among the processes that share them) and USS (its own pages alone): the
+  agents are forked from one warm interpreter (swarm/forkserver.py), so RSS
+  counts pages fifty processes share.
 
 Each swarm figure is shown with the floor's and their ratio.
 
@@ -63,6 +66,8 @@ class Config:
                 f"law.d={self.comm_range}", f"law.delta={self.delta}", f"law.delta0={2 * self.delta}"]
 
 
+SHARED_EVERY = 10  # every how many looks (0.5 s apart) the processes' PSS and USS are read too
+
 # The issue's sizes.
 CONFIGS = [
     Config("n10", 10, comm_range=1.5),  # at d = 0.5, ten agents on paper case 2 are almost never in range
@@ -85,11 +90,14 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
         cmd += ["--set", s]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     memory: dict[str, list[float]] = {}
+    shared: dict[str, list[tuple[float, float]]] = {}  # role -> (PSS, USS) MiB, every SHARED_EVERY-th look
     launcher_cpu = 0.0
+    looks = 0
     try:
         parent = psutil.Process(launcher.pid)
         while launcher.poll() is None:
             time.sleep(0.5)
+            looks += 1
             try:
                 procs = [parent, *parent.children(recursive=True)]
                 t = parent.cpu_times()
@@ -100,6 +108,9 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
                 try:
                     rss = p.memory_info().rss / 2**20
                     role = _role(p.cmdline())
+                    if looks % SHARED_EVERY == 0:  # (reading smaps costs ms a process: seldom)
+                        full = p.memory_full_info()
+                        shared.setdefault(role, []).append((full.pss / 2**20, full.uss / 2**20))
                 except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
                     continue
                 memory.setdefault(role, []).append(rss)
@@ -110,7 +121,7 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
             launcher.wait()
     if launcher.returncode != 0:
         raise RuntimeError(f"swarm run ({cfg.name}) exited {launcher.returncode}: {err.decode()[-2000:]}")
-    return summarise(out, cfg, duration, delay, memory, launcher_cpu)
+    return summarise(out, cfg, duration, delay, memory, launcher_cpu, shared)
 
 
 def _role(cmdline: list[str]) -> str:
@@ -132,7 +143,9 @@ def pct(x: Any, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
-def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dict, launcher_cpu: float) -> dict[str, Any]:
+def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dict, launcher_cpu: float,
+              shared: dict | None = None) -> dict[str, Any]:
+    shared = shared or {}
     data = load_run(out)
     scale = float(data.scenario["time"]["scale"])
     wall = duration / scale
@@ -160,6 +173,8 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
         "log_kb_per_agent_s": log_bytes / 1e3 / (cfg.n * duration),
         "ready_s": float(data.manifest.get("ready_after", float("nan"))),
         "rss_agent_mib": float(np.median(memory.get("agent", [float("nan")]))),
+        "pss_agent_mib": float(np.median([m[0] for m in shared.get("agent", [])] or [float("nan")])),
+        "uss_agent_mib": float(np.median([m[1] for m in shared.get("agent", [])] or [float("nan")])),
     }
 
 
@@ -196,10 +211,14 @@ def table(results: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> str:
                 cell += f" / {fmt.format(b)} ({ratio:.2f}x)"
             cells.append(cell)
         lines.append(f"| {label}: swarm / floor (ratio) | " + " | ".join(cells) + " |")
-    for label, key, fmt in (("swarm check", "check", "{}"), ("log KB per agent-second", "log_kb_per_agent_s", "{:.1f}"),
-                            ("copies per message", "fanout", "{:.2f}"), ("all-ready (s)", "ready_s", "{:.2f}"),
-                            ("RSS per agent (MiB)", "rss_agent_mib", "{:.0f}")):
-        lines.append(f"| {label} | " + " | ".join(fmt.format(r[key]) for r, _ in results) + " |")
+    plain: list[tuple[str, tuple[str, ...], str]] = [
+        ("swarm check", ("check",), "{}"), ("log KB per agent-second", ("log_kb_per_agent_s",), "{:.1f}"),
+        ("copies per message", ("fanout",), "{:.2f}"), ("all-ready (s)", ("ready_s",), "{:.2f}"),
+        ("RSS per agent (MiB)", ("rss_agent_mib",), "{:.0f}"),
+        ("PSS / USS per agent (MiB)", ("pss_agent_mib", "uss_agent_mib"), "{:.0f}")]
+    for label, keys, fmt in plain:
+        lines.append(f"| {label} | " + " | ".join(" / ".join(fmt.format(r.get(k, float("nan"))) for k in keys)
+                                                  for r, _ in results) + " |")
     return "\n".join(lines)
 
 
