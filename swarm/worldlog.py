@@ -33,14 +33,18 @@ not one per copy (a phi message of n agents makes up to n - 1 copies):
     ``range`` (a target state has none).  Logs of earlier versions list them
     in the record itself, as ``range``, and read the same.
 ``out``
-    One per publication.  The world batches: one put per recipient carrying
-    every copy due to it then::
+    One per pass of publications, per type.  The world batches: one put per
+    recipient carrying every copy due to it then, and one record for the
+    puts of one pass::
 
-        {"kind": "out", "type": "phi", "dst": 2, "t": 0.3660, "src": [3, 7], "seq": [17, 17],
-         "due": [0.3655, 0.3649]}
+        {"kind": "out", "type": "phi", "t": 0.3660, "dst": [2, 2, 5], "src": [3, 7, 3],
+         "seq": [17, 17, 17], "due": [0.3655, 0.3649, 0.3655]}
 
-    ``t`` is when the copies went out; ``src``, ``seq`` and ``due`` are
-    parallel arrays, one entry per copy.
+    ``t`` is when the copies went out (once the pass's last put had; in
+    virtual time a list, one time per copy: when the last copy of its put
+    came due); ``dst``, ``src``, ``seq`` and ``due`` are parallel arrays, one
+    entry per copy.  Logs of earlier versions have one record per put, with
+    one ``dst`` and one ``t``, and read the same.
 ``in_flight``
     At the end, one per type, for the copies still queued when the world
     stopped::
@@ -332,10 +336,13 @@ def _expand_out(
     dues: Any = r.get("due")
     dsts: Any = r.get("dst")
     published = kind == "out"
-    dst_ok = type(dsts) is int if published else type(dsts) is list
-    if not (typ in TYPES and _number(t) and type(srcs) is list and type(seqs) is list and type(dues) is list
+    # (an out record of one put has one dst and one t; of a pass, one of each per copy)
+    dst_each, t_each = type(dsts) is list, published and type(t) is list
+    dst_ok = (type(dsts) is int or dst_each) if published else dst_each
+    t_ok = t_each or _number(t)
+    if not (typ in TYPES and t_ok and type(srcs) is list and type(seqs) is list and type(dues) is list
             and dst_ok):
-        checks = [("type", typ in TYPES), ("t", _number(t)), ("src", type(srcs) is list),
+        checks = [("type", typ in TYPES), ("t", t_ok), ("src", type(srcs) is list),
                   ("seq", type(seqs) is list), ("due", type(dues) is list),
                   ("dst", dst_ok)]
         bad = [name for name, ok in checks if not ok]
@@ -345,13 +352,22 @@ def _expand_out(
                               + ", ".join(f"{k}={_show.repr(r.get(k))}" for k in bad) + ": no copy read", **known))
         return
     m = len(srcs)
-    if len(seqs) != m or len(dues) != m or (not published and len(dsts) != m):
-        m = min(m, len(seqs), len(dues), *([] if published else [len(dsts)]))
-        sizes = f"src {len(srcs)}, seq {len(seqs)}, due {len(dues)}" + ("" if published else f", dst {len(dsts)}")
+    each = [("dst", dsts)] * dst_each + [("t", t)] * t_each
+    if len(seqs) != m or len(dues) != m or any(len(column) != m for _, column in each):
+        m = min(m, len(seqs), len(dues), *(len(column) for _, column in each))
+        sizes = f"src {len(srcs)}, seq {len(seqs)}, due {len(dues)}" + "".join(
+            f", {name} {len(column)}" for name, column in each)
         out.append(_malformed(f"{_out_place(n, r)}: arrays of unequal length ({sizes}): the first {m} copies read", type=typ))
+    t_copy = t
     for k in range(m):
         s, q, d = srcs[k], seqs[k], dues[k]
-        j = dsts if published else dsts[k]
+        j = dsts[k] if dst_each else dsts
+        if t_each:
+            t_copy = t[k]
+            if not _number(t_copy):
+                out.append(_malformed(f"{_out_place(n, r)}: copy {k}: t {_show.repr(t_copy)}: not a time", type=typ,
+                                      **({"dst": j} if type(j) is int else {})))
+                continue
         if not (_sender(typ, s) and type(q) is int and _number(d) and type(j) is int):
             known = {k: v for k, v, ok in (("src", s, _sender(typ, s)), ("dst", j, type(j) is int), ("seq", q, type(q) is int),
                                            ("due", d, _number(d))) if ok}
@@ -365,7 +381,7 @@ def _expand_out(
                        f"(scheduled, and not yet {'published' if published else 'listed in flight'})")
             else:
                 why = f"no sent record of {typ} {s}:{q}"
-            known = {"t_delivered": t} if published else {}
+            known = {"t_delivered": t_copy} if published else {}
             out.append(_malformed(f"{_out_place(n, r)}: copy {k}: {why}", type=typ, src=s, dst=j, seq=q, due=d, **known))
             continue
         t_sent, t_recv, dist = queue.pop(0)
@@ -373,8 +389,8 @@ def _expand_out(
             del pending[(typ, s, q, j, d)]
         if published:
             out.append({"kind": "msg", "type": typ, "src": s, "dst": j, "seq": q, "t_sent": t_sent,
-                        "outcome": "delivered", "delay": d - t_recv, "distance": dist, "t_delivered": t,
-                        "latency": t - t_sent, "overhead": t - d})
+                        "outcome": "delivered", "delay": d - t_recv, "distance": dist, "t_delivered": t_copy,
+                        "latency": t_copy - t_sent, "overhead": t_copy - d})
         else:
             out.append({"kind": "msg", "type": typ, "src": s, "dst": j, "seq": q, "t_sent": t_sent,
                         "outcome": "in_flight", "delay": d - t_recv, "distance": dist})

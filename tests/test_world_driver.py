@@ -195,6 +195,11 @@ class DrivenNode(Node):
         return 0
 
 
+def _each(column: Any, like: list[Any]) -> list[Any]:
+    """An out record's ``dst`` or ``t``, one per copy (a record of one put has one of each)."""
+    return column if type(column) is list else [column] * len(like)
+
+
 @dataclass
 class Rig:
     world: World
@@ -242,8 +247,9 @@ class Rig:
 
     def outs(self, **where: Any) -> list[tuple[Any, int, int, float, float]]:
         """Every copy published, from the ``out`` records: (src, seq, dst, due, t out)."""
-        return [(src, seq, o["dst"], due, o["t"]) for o in self.records("out", **where)
-                for src, seq, due in zip(o["src"], o["seq"], o["due"])]
+        return [(src, seq, dst, due, t) for o in self.records("out", **where)
+                for src, seq, dst, due, t in zip(o["src"], o["seq"], _each(o["dst"], o["src"]), o["due"],
+                                                 _each(o["t"], o["src"]))]
 
     def records(self, kind: str, **where: Any) -> list[dict[str, Any]]:
         """The log's records of one kind, as the readers see them (each sent record's peers out of
@@ -328,7 +334,7 @@ def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
          "dst": [3], "due": [0.5], "reason": [None], "distance": [D23]}
     )]
     assert rig.records("out") == [
-        {"kind": "out", "type": "phi", "dst": 3, "t": 0.75, "src": [2], "seq": [7], "due": [0.5]}
+        {"kind": "out", "type": "phi", "t": 0.75, "dst": [3], "src": [2], "seq": [7], "due": [0.5]}
     ]
     assert rig.world.counts == {"sent": 1, "delivered": 1}
 
@@ -364,9 +370,9 @@ def test_the_target_reaches_every_agent_without_range(rig: Rig) -> None:
         "kind": "sent", "type": "target", "src": "target", "seq": 4, "t_sent": 0.96875, "t_recv": 1.0,
         "range": [], "dst": [1, 2, 3], "due": [1.0] * 3, "reason": [None] * 3,
         "distance": [1.0, math.sqrt(1.25), math.sqrt(5.0)]})]
-    assert rig.records("out") == [
-        {"kind": "out", "type": "target", "dst": j, "t": 1.0, "src": ["target"], "seq": [4], "due": [1.0]}
-        for j in (1, 2, 3)]
+    assert rig.records("out") == [  # one record for the pass's three puts
+        {"kind": "out", "type": "target", "t": 1.0, "dst": [1, 2, 3], "src": ["target"] * 3, "seq": [4] * 3,
+         "due": [1.0] * 3}]
     assert rig.world.counts == {"sent": 0, "delivered": 3}  # "sent" counts phi
 
 
@@ -545,10 +551,11 @@ def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monk
     payloads: dict[int, bytes] = {}
     r.inbox.at(0.5, lambda: (payloads.update({2: r.phi(2, 4, 0.5)}), payloads.update({3: r.phi(3, 4, 0.5)})))
     r.run()
-    # Due together at 0.75: agent 1 gets both in one put, in due (then arrival) order; one out record per put.
+    # Due together at 0.75: agent 1 gets both in one put, in due (then arrival) order; one out record lists
+    # the pass's copies, put by put.
     assert r.deliveries() == [(r.keys.phi_in(1), M.encode_batch([payloads[2], payloads[3]])), (r.keys.phi_in(3), payloads[2]),
                               (r.keys.phi_in(2), payloads[3])]
-    assert [(o["dst"], o["src"]) for o in r.records("out")] == [(1, [2, 3]), (3, [2]), (2, [3])]
+    assert [(o["dst"], o["src"]) for o in r.records("out")] == [([1, 1, 3, 2], [2, 3, 2, 3])]
     assert [m.src for m in M.decode_batch(r.deliveries()[0][1])] == [2, 3]  # type: ignore[union-attr]
 
 
@@ -586,9 +593,10 @@ def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch:
     r.inbox.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75
     r.inbox.at(0.5625, lambda: (r.phi(3, 1, 0.5625), setattr(r.session, "put_cost", 0.0625)))  # due at 0.8125
     r.run()
-    # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue.
+    # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue. A
+    # pass's copies are out once its last put is (so no copy is recorded out before it went).
     overheads = [t - due for *_, due, t in r.outs()]
-    assert overheads == [0.125, 0.25, 0.4375, 0.5625]
+    assert overheads == [0.25, 0.25, 0.5625, 0.5625]
     assert r.statuses()[-1]["lag"] == 0.5625  # how far behind the latest copy went out, for the status line
     assert r.statuses()[-1]["put_wait"] == 4 * 0.0625  # wall s in put: the back-pressure of a full queue
     assert 0.0 in r.inbox.waits and all(w >= 0.0 for w in r.inbox.waits)

@@ -215,9 +215,13 @@ MALFORMED: dict[str, tuple[list[Rec], list[str], int]] = {
     "an out record without a type, its t a string": (
         [{k: v for k, v in out(1, 0.5, (3, 17, 0.5)).items() if k != "type"} | {"t": "0.5"}],
         ["record 1 (out None -> 1 at t='0.5'): unusable type, t: type=None, t='0.5': no copy read"], 0),
-    "an out record to a list of agents": (
-        [out(1, 0.5, (3, 17, 0.5)) | {"dst": [1]}],
-        ["record 1 (out 'phi' -> [1] at t=0.5): unusable dst: dst=[1]: no copy read"], 0),
+    "an out record to a list of agents, one short": (
+        [out(1, 0.5, (3, 17, 0.5), (3, 18, 0.5)) | {"dst": [1]}],
+        ["record 1 (out 'phi' -> [1] at t=0.5): arrays of unequal length (src 2, seq 2, due 2, dst 1): "
+         "the first 1 copies read", "record 1 (out 'phi' -> [1] at t=0.5): copy 0: no sent record of phi 3:17"], 0),
+    "an out record with a time per copy, one of them no number": (
+        [out(1, 0.5, (3, 17, 0.5)) | {"dst": [1], "t": ["0.5"]}],
+        ["record 1 (out 'phi' -> [1] at t=['0.5']): copy 0: t '0.5': not a time"], 0),
     "an out record whose columns are no lists": (
         [out(1, 0.5) | {"src": 3, "due": None}],
         ["record 1 (out 'phi' -> 1 at t=0.5): unusable src, due: src=3, due=None: no copy read"], 0),
@@ -340,7 +344,8 @@ KNOWN: dict[str, tuple[list[Rec], list[Rec], list[str]]] = {
         [{"type": "phi", "src": 3, "dst": 1, "seq": 17, "t_sent": 0.34}], ["malformed"]),
     "an out record's t is no number": ([out(1, "0.5", (3, 17, 0.5))], [{"type": "phi", "dst": 1}], ["malformed"]),
     "an out record's type is unknown": ([out(1, 0.5, (3, 17, 0.5), typ="pose")], [{"dst": 1}], ["malformed"]),
-    "an out record to a list of agents": ([out(1, 0.5, (3, 17, 0.5)) | {"dst": [1]}], [{"type": "phi"}], ["malformed"]),
+    "an out record with a time per copy that is no number": (
+        [out(1, 0.5, (3, 17, 0.5)) | {"dst": [1], "t": [None]}], [{"type": "phi", "dst": 1}], ["malformed"]),
     "an in_flight record with one dst": ([flying(1.0, (3, 17, 1, 0.5)) | {"dst": 1}], [{"type": "phi"}], ["malformed"]),
     "an out record's columns of unequal length": (
         [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), out(1, 0.5, (3, 17, 0.5)) | {"seq": [17, 18]}],
@@ -651,3 +656,32 @@ def test_a_copy_in_range_is_read_and_the_rest_are_out_of_range() -> None:
                                   distance=[0.3]).items() if k != "range"}]
     assert [(r["dst"], r["outcome"]) for r in msgs(W.per_copy(log))] == [(2, "dropped")]
     assert [r["range"] for r in W.per_copy(log) if r["kind"] == "sent"] == [[3]]
+
+
+def _one_record_per_pass(records: list[Rec]) -> list[Rec]:
+    """The log with every run of consecutive ``out`` records of one type joined into one, a ``dst``
+    and a ``t`` per copy: what the world writes now for a pass of puts."""
+    joined: list[Rec] = []
+    for r in records:
+        last = joined[-1] if joined else None
+        if r.get("kind") == "out":
+            each = {"dst": [r["dst"]] * len(r["src"]), "t": [r["t"]] * len(r["src"])}
+            if last is not None and last.get("kind") == "out" and last["type"] == r["type"] and type(last["dst"]) is list:
+                for column in ("dst", "t"):
+                    last[column] += each[column]
+                for column in ("src", "seq", "due"):
+                    last[column] += r[column]
+                continue
+            r = {**r, **each, "src": list(r["src"]), "seq": list(r["seq"]), "due": list(r["due"])}
+        joined.append(r)
+    return joined
+
+
+@PROPERTY
+@given(worlds())
+def test_a_log_with_one_out_record_per_pass_reads_as_one_per_put(world: tuple[list[Message], list[tuple[float, Rec]],
+                                                                              float | None]) -> None:
+    messages, others, t_end = world
+    log = write(messages, others, t_end)
+    joined = _one_record_per_pass(log.records)
+    assert W.per_copy(joined) == W.per_copy(log.records) == log.view

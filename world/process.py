@@ -257,24 +257,28 @@ class World:
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:
         """Publish every copy due by ``now``: one put per recipient (at most MAX_BATCH copies each),
-        in due order per recipient, and one ``out`` record per put."""
+        in due order per recipient, and one ``out`` record per type for the pass (its time: once the
+        last put is out, so no copy's is earlier than its put's)."""
         due = self.relay.due(min(now, self.until))  # copies due after the end stay in flight
         if not due:
             return
         batches: dict[tuple[str, int], list[Delivery]] = {}
         for d in due:
             batches.setdefault((d.kind, d.dst), []).append(d)
+        before = time.perf_counter()
         for (kind, dst), copies in batches.items():
             for first in range(0, len(copies), M.MAX_BATCH):
-                part = copies[first:first + M.MAX_BATCH]
-                before = time.perf_counter()
-                self.out[(kind, dst)].put(M.encode_batch([d.payload for d in part]))
-                self.put_wait += time.perf_counter() - before
-                t_out = self.node.now()
-                self.lag = t_out - part[0].time  # the earliest due copy of the batch is the latest
-                self.counts["delivered"] += len(part)
-                self.node.write({"kind": "out", "type": kind, "dst": dst, "t": t_out, "src": [d.src for d in part],
-                                 "seq": [d.seq for d in part], "due": [d.time for d in part]})
+                self.out[(kind, dst)].put(M.encode_batch([d.payload for d in copies[first:first + M.MAX_BATCH]]))
+        self.put_wait += time.perf_counter() - before
+        t_out = self.node.now()
+        self.lag = t_out - due[0].time  # (the earliest due copy of the pass is the latest)
+        self.counts["delivered"] += len(due)
+        for kind in ("phi", "target"):
+            published = [d for copies in batches.values() for d in copies if d.kind == kind]
+            if published:
+                self.node.write({"kind": "out", "type": kind, "t": t_out, "dst": [d.dst for d in published],
+                                 "src": [d.src for d in published], "seq": [d.seq for d in published],
+                                 "due": [d.time for d in published]})
 
     def _log_in_flight(self, now: float) -> None:
         """What was still queued when the world stopped: one ``in_flight`` record per kind."""

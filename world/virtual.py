@@ -201,6 +201,7 @@ class VirtualDriver:
         per_dst: dict[int, list[Delivery]] = {}
         for d in w.relay.due(t):
             per_dst.setdefault(d.dst, []).append(d)
+        published: dict[str, list[tuple[float, Delivery]]] = {"target": [], "phi": []}
         for dst in sorted(set(per_dst) | set(grants)):
             copies = per_dst.get(dst, [])
             queued = self._outbox.setdefault(dst, [])
@@ -208,14 +209,18 @@ class VirtualDriver:
             if dst in grants:
                 queued.append(grants[dst])
             w.counts["delivered"] += len(copies)
-            for kind in ("target", "phi"):
+            for kind, out in published.items():
                 part = [d for d in copies if d.kind == kind]
                 if part:
                     # Published, in virtual time, when the last of them came due: nothing could tell
                     # a later put from that one, as the agent takes them in at its next grant anyway.
-                    w.write({"kind": "out", "type": kind, "dst": dst, "t": max(d.time for d in part),
-                                  "src": [d.src for d in part], "seq": [d.seq for d in part],
-                                  "due": [d.time for d in part]})
+                    last = max(d.time for d in part)
+                    out += [(last, d) for d in part]
+        for kind, out in published.items():  # one out record per type for the step (swarm.worldlog)
+            if out:
+                w.write({"kind": "out", "type": kind, "t": [t_out for t_out, _ in out], "dst": [d.dst for _, d in out],
+                         "src": [d.src for _, d in out], "seq": [d.seq for _, d in out],
+                         "due": [d.time for _, d in out]})
 
     def _flush(self) -> None:
         """One put per agent of what :meth:`_deliver` queued for it (split at MAX_BATCH); then the
