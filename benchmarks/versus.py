@@ -94,9 +94,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.versus", description=__doc__.split("\n\n")[0])
     parser.add_argument("rev", help="the other commit (anything git rev-parse takes)")
     parser.add_argument("--rounds", type=int, default=3, help="rounds, each one run per side (default 3)")
-    parser.add_argument("run", nargs="*", help="after --: swarm run's scenario and flags")
-    args = parser.parse_args(argv)
-    run_args = args.run or DEFAULT_RUN
+    parser.epilog = "After --: swarm run's scenario and flags (default: " + " ".join(DEFAULT_RUN) + ")."
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # (split by hand: argparse would read the run's own --set flags as this command's)
+    run_args = argv[argv.index("--") + 1:] if "--" in argv else []
+    args = parser.parse_args(argv[:argv.index("--")] if "--" in argv else argv)
+    run_args = run_args or DEFAULT_RUN
     with tempfile.TemporaryDirectory(prefix="swarm-versus-") as tmp:
         other = Path(tmp) / "other"
         subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(other), args.rev],
