@@ -377,8 +377,8 @@ class AgentProcess:
         p = self.core.p.tolist()
         if phi is None:  # no target state yet: the world still needs the pose
             self.tick_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=t_send, p=p)))  # type: ignore[arg-type]
-        else:
-            self.tick_pub.put(M.encode(M.TickMsg(src=i, seq=k, t=t_send, p=p, phi=np.asarray(phi).tolist())))  # type: ignore[arg-type]
+        else:  # (p and phi are the record's, which checked them: no second validation)
+            self.tick_pub.put(M.encode_tick(cast(int, i), k, t_send, p, record["phi"]))
         self.node.write(record)
 
 

@@ -553,6 +553,14 @@ def encode(msg: Message) -> bytes:
     return msgpack.packb(d, use_bin_type=True)
 
 
+def encode_tick(src: int, seq: int, t: float, p: list[float], phi: list[float]) -> bytes:
+    """``encode(TickMsg(src, seq, t, p, phi))``, the same bytes, without making the message: for an
+    agent's own tick, whose vectors its tick record has just checked (three finite floats each:
+    :func:`swarm.records.agent_tick_record`), on the hot path of every tick."""
+    return msgpack.packb({"v": VERSION, "kind": "tick", "src": src, "seq": seq, "t": t, "p": p, "phi": phi},
+                         use_bin_type=True)
+
+
 def phi_of(tick: TickMsg) -> bytes:
     """The encoded :class:`PhiMsg` a tick carries (same sender, seq and stamp): what the world
     forwards of it. Equal to ``encode(PhiMsg(...))``; the tick was validated when it was made."""

@@ -37,6 +37,10 @@ def ahead(t: float, seq: int, rate: float, now: float) -> str | None:
 
 
 def bounded(field: str, vector: Sequence[float], bound: float) -> str | None:
+    if len(vector) == 3:  # (every vector of the wire format: three comparisons, no generator, on the hot path)
+        x, y, z = vector
+        if -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound:
+            return None
     if max(abs(c) for c in vector) > bound:
         return f"field {field!r}: {list(vector)} is beyond {bound:g} in a component"
     return None

@@ -128,3 +128,19 @@ def test_what_the_fast_path_refuses_is_refused_with_the_hand_validators_reason()
         assert exc.reason == "field 'phi': expected 3 finite floats, got nan"
     else:
         raise AssertionError("a nan bearing was decoded")
+
+
+FINITE = st.floats(allow_nan=False, allow_infinity=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(1, 2**31), st.integers(0, 2**63 - 1), FINITE, st.lists(FINITE, min_size=3, max_size=3),
+       st.lists(FINITE, min_size=3, max_size=3))
+def test_an_agents_own_tick_encodes_to_the_bytes_of_its_message(src: int, seq: int, t: float, p: list[float],
+                                                                 phi: list[float]) -> None:
+    """encode_tick (the agent's hot path, no message made) gives encode(TickMsg(...))'s bytes,
+    which decode back to that message."""
+    data = M.encode_tick(src, seq, t, p, phi)
+    msg = M.TickMsg(src, seq, t, tuple(p), tuple(phi))
+    assert data == M.encode(msg)
+    assert M.decode(data) == msg
