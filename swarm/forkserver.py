@@ -34,6 +34,7 @@ import contextlib
 import ctypes
 import gc
 import json
+import logging
 import os
 import shlex
 import signal
@@ -49,6 +50,9 @@ import setproctitle
 PROGRAMS = ("agent", "world", "target")  # what the server forks: ``python -m <one of these>``
 PR_SET_CHILD_SUBREAPER = 36  # linux/prctl.h
 POLL = 0.005  # s between looks at a forked process that is being waited for
+UNKNOWN_EXIT = 255  # the exit status of a process that ended without being this process's child
+
+log = logging.getLogger("swarm.run")
 
 
 class ForkError(RuntimeError):
@@ -78,8 +82,11 @@ class ForkedProcess:
         if self.returncode is None:
             try:
                 pid, status = os.waitpid(self.pid, os.WNOHANG)
-            except ChildProcessError:  # (reaped elsewhere: nothing more to learn)
-                self.returncode = -signal.SIGKILL
+            except ChildProcessError:  # not this process's child after all (a bug): said, never guessed
+                if _exists(self.pid):
+                    return None
+                log.warning("pid %d ended, but not as this process's child: its exit status is unknown", self.pid)
+                self.returncode = UNKNOWN_EXIT
                 return self.returncode
             if pid == self.pid:
                 self.returncode = os.waitstatus_to_exitcode(status)
@@ -145,6 +152,16 @@ class ForkServer:
             self.proc.wait()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
+
+
+def _exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _status(code: int | None) -> str:

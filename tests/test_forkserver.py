@@ -115,3 +115,27 @@ def test_a_cold_start_still_runs(tmp_path: Path) -> None:
     assert all(p["status"] == "exit 0" for p in manifest["processes"])
     check = subprocess.run([sys.executable, "-m", "swarm", "check", str(out)], capture_output=True, text=True)
     assert check.returncode == 0, check.stdout
+
+
+def test_a_process_that_is_not_the_launchers_child_is_never_given_a_made_up_status(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """ForkedProcess reads exit statuses with waitpid, which only a parent (here: the subreaper) may.
+    For any other pid it says running while the pid exists, and 'unknown' (255, logged) once it is gone."""
+    from swarm.forkserver import UNKNOWN_EXIT, ForkedProcess
+
+    assert ForkedProcess(1).poll() is None  # init: alive, and nobody's child here
+    gone = next(pid for pid in range(4_194_303, 4_000_000, -1) if not _alive(pid))
+    with caplog.at_level("WARNING", logger="swarm.run"):
+        assert ForkedProcess(gone).poll() == UNKNOWN_EXIT
+    assert f"pid {gone} ended, but not as this process's child" in caplog.text
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
