@@ -15,6 +15,8 @@ reads from the run directory:
 * CPU per agent tick and the world's CPU per instant, from each process's
   own start and stop events (every thread, Zenoh's too), over the ticks the
   agents logged and the distinct tick times;
+* the relay's overhead beyond the link delay, p50 and p99, in wall ms (wall-clock runs:
+  from an agent's send stamp to the world's publication of each phi copy);
 * the logs' size;
 * all-ready (the manifest's ``ready_after``) and the whole command's wall time.
 
@@ -42,13 +44,16 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from benchmarks.emulator import _cpu
+from swarm import worldlog
 from swarm.logfile import iter_jsonl
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_RUN = ["paper-case2", "--set", "agents.positions=[]", "--set", "agents.count=50", "--set", "law.delta=0.05",
                "--set", "law.delta0=0.1", "--set", "time.clock=virtual", "--set", "time.duration=10"]
-FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "log_mb", "ready_s", "command_s")
+FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "relay_p50_ms", "relay_p99_ms", "log_mb", "ready_s", "command_s")
 RUN_TIMEOUT = 900.0  # wall s for one run
 
 
@@ -66,12 +71,21 @@ def measure(run_dir: Path) -> dict[str, Any]:
             elif record.get("kind") == "event":
                 events.append(record)
         agent_cpu += _cpu(events, log.stem)
-    world = [r for r in iter_jsonl(logs / "world.jsonl") if r.get("kind") == "event"]
+    records = list(iter_jsonl(logs / "world.jsonl"))
+    world = [r for r in records if r.get("kind") == "event"]
+    # Relay overhead (wall-clock runs): send stamp to publication, less the link delay drawn, in wall ms.
+    scale = float(manifest.get("scale") or 1.0)
+    overhead = np.array([r["t_delivered"] - r["t_sent"] - r["delay"] for r in worldlog.per_copy(records)
+                         if r.get("kind") == "msg" and r.get("outcome") == "delivered" and r.get("type") == "phi"])
+    virtual = bool(manifest.get("speed"))
+    relay = (float("nan"),) * 2 if virtual or not len(overhead) else tuple(
+        float(np.percentile(overhead, q)) * 1e3 / scale for q in (50, 99))
     return {
         "status": manifest.get("status"),
         "speed_up": float(manifest.get("speed", {}).get("speed_up", float("nan"))),
         "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
         "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
+        "relay_p50_ms": relay[0], "relay_p99_ms": relay[1],
         "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl")) / 1e6,
         "ready_s": float(manifest.get("ready_after", float("nan"))),
     }

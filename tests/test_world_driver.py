@@ -141,7 +141,7 @@ class Inbox:
 
     def __init__(self, wall: FakeWall, clock: SimClock) -> None:
         self.wall, self.clock = wall, clock
-        self.items: deque[tuple[str, bytes]] = deque()
+        self.items: deque[process.Item] = deque()
         self.script: list[tuple[float, Callable[[], object]]] = []  # (sim time, action), in time order
         self.waits: list[float] = []
 
@@ -149,15 +149,15 @@ class Inbox:
         self.script.append((t, action))
         self.script.sort(key=lambda entry: entry[0])
 
-    def put(self, item: tuple[str, bytes]) -> None:
+    def put(self, item: process.Item) -> None:
         self.items.append(item)
 
-    def get_nowait(self) -> tuple[str, bytes]:
+    def get_nowait(self) -> process.Item:
         if not self.items:
             raise queue.Empty
         return self.items.popleft()
 
-    def get(self, timeout: float) -> tuple[str, bytes]:
+    def get(self, timeout: float) -> process.Item:
         assert timeout >= 0.0
         self.waits.append(timeout)
         assert len(self.waits) < 1000, "the loop does not advance"
@@ -459,18 +459,24 @@ def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None
     assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(j) for j in (1, 2, 3)]
 
 
-def test_one_pass_relays_every_message_waiting_at_one_receive_time(
+def test_one_pass_relays_every_message_waiting_each_at_the_time_it_was_heard(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
+    """The medium hears a message when it arrives; its copies are due a delay after that, however
+    long the loop takes to get to it (here one pass at 0.5 for messages heard at 0.25 and 0.375)."""
     r = make_rig(tmp_path, monkeypatch)
     r.world._setup()  # not stepping: the samples wait in the inbox for one pass of the loop
+    r.at_time(0.25)
     r.target(1, 0.25)
     r.put(r.keys.tick_out(1), b"\x00not msgpack")
     r.put(r.keys.tick_out(999), M.encode(M.TickMsg(999, 0, 0.25, (-1.0, 2.0, 0.0), (1.0, 0.0, 0.0))))  # no such agent
+    r.at_time(0.375)
     r.phi(2, 3, 0.25)
     r.at_time(0.5)
     assert r.world.step() == 0.5
-    assert [(s["type"], s["src"], s["t_recv"]) for s in r.records("sent")] == [("target", "target", 0.5), ("phi", 2, 0.5)]
+    assert [(s["type"], s["src"], s["t_recv"]) for s in r.records("sent")] == [
+        ("target", "target", 0.25), ("phi", 2, 0.375)]
+    assert [d for s in r.records("sent") for d in s["due"]] == [0.25, 0.25, 0.25, 0.375]  # (no delay here)
     assert [e["key"] for e in r.events("malformed")] == [r.keys.tick_out(1), r.keys.tick_out(999)]  # each refused alone
     assert [k for k, _ in r.deliveries()] == [r.keys.target_in(j) for j in (1, 2, 3)] + [r.keys.phi_in(3)]
 
@@ -498,7 +504,7 @@ def test_faults_are_applied_and_cleared_on_request(rig: Rig) -> None:
         "kind": "event", "t": 0.75, "source": "world", "event": "fault_applied", "id": "f1",
         "fault": {"kind": "range", "d": 5.0, "for": 2.0, "id": "f1"},
     }]
-    assert rig.world.relay.comm_range == 5.0 and rig.inbox.items == deque([("", b"")])  # the loop is woken
+    assert rig.world.relay.comm_range == 5.0 and rig.inbox.items == deque([process.WAKE])  # the loop is woken
     rig.phi(1, 0, 0.75)
     assert rig.records("sent")[0]["range"] == []
 

@@ -49,6 +49,8 @@ from world.relay import Copies, Delivery, Relay
 from world.virtual import VirtualDriver, token_item
 
 log = logging.getLogger("world")
+Item = tuple[str, bytes, float | None]  # the inbox's: (key, payload, when heard: the run's time, if started)
+WAKE: Item = ("", b"", None)  # an inbox item that only wakes the loop
 STATUS_PERIOD = 0.5  # wall seconds between status messages for the launcher
 GRACE = 0.5  # sim seconds after the duration to let in-flight copies land
 # After that, a world that fell behind keeps handling the messages still reaching it (the
@@ -82,9 +84,10 @@ class World:
             self.relay.update_pose(i, p, -math.inf)
         self.faults = NetworkFaults(self.relay, sc.comm_range)
         self.pauses: dict[str, Active] = {}  # virtual time: pause faults (the world's: it withholds grants)
-        # Input from Zenoh's callbacks: (key, payload), or ("", b"") to wake the loop (a fault changed its plans).
-        self.inbox: queue.SimpleQueue[tuple[str, bytes]] = queue.SimpleQueue()
-        self._waiting: list[tuple[str, bytes]] = []  # taken from the inbox by the loop's wait
+        # Input from Zenoh's callbacks: (key, payload, when the world heard it), or WAKE (a fault changed
+        # the loop's plans).
+        self.inbox: queue.SimpleQueue[Item] = queue.SimpleQueue()
+        self._waiting: list[Item] = []  # taken from the inbox by the loop's wait
         self.lock = threading.Lock()  # the loop's pass against a fault request from the launcher
         self.counts: dict[str, int] = {"delivered": 0, "sent": 0}
         self.dropped: dict[str, int] = {}
@@ -119,9 +122,14 @@ class World:
         else:
             self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
         self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
-        node.subscribe_raw(keys.tick_out_all, lambda key, payload: self.inbox.put((key, payload)))
-        node.subscribe_raw(keys.target_out, lambda key, payload: self.inbox.put((key, payload)))
+        node.subscribe_raw(keys.tick_out_all, self._heard)
+        node.subscribe_raw(keys.target_out, self._heard)
         node.serve_faults("world", self._on_fault, (*C.CLIENT_OPS, "release") if node.virtual else C.CLIENT_OPS)
+
+    def _heard(self, key: str, payload: bytes) -> None:
+        """A message, on Zenoh's thread: queued with the run's time now, when the medium heard it (its
+        copies are due a delay after that, however long the loop then takes to get to it)."""
+        self.inbox.put((key, payload, self.node.now() if self.node.clock is not None else None))
 
     # -- faults (the launcher's requests) ------------------------------------
     def _on_fault(self, request: C.Request) -> C.Reply:
@@ -143,7 +151,7 @@ class World:
                     else:
                         self.faults.apply(fault, now)
                     self.node.event("fault_applied", id=fault.id, fault=fault.to_dict())
-            self.inbox.put(("", b""))  # wake the loop: a fault with a duration has a time to be cleared
+            self.inbox.put(WAKE)  # wake the loop: a fault with a duration has a time to be cleared
             return C.Ack(now, fault.describe())
 
     def _pause(self, fault: F.Fault, now: float) -> None:
@@ -176,7 +184,8 @@ class World:
 
     # -- inputs ---------------------------------------------------------------
     def _take_inputs(self, now: float) -> None:
-        """Relay every message waiting, all stamped with one receive time (the world's now)."""
+        """Relay every message waiting, each received when the world heard it (at most ``now``; a
+        message heard before the run's clock started, at ``now``)."""
         if self.node.stopping.is_set():
             return  # what arrives after the world stopped is not relayed (the accounting classifies it)
         waiting, self._waiting = self._waiting, []
@@ -185,32 +194,33 @@ class World:
                 waiting.append(self.inbox.get_nowait())
             except queue.Empty:
                 break
-        if not any(key for key, _ in waiting):
+        if not any(key for key, _, _ in waiting):
             return
         self.last_input = time.monotonic()
         keys, node = self.node.keys, self.node
-        for key, payload in waiting:
+        for key, payload, heard in waiting:
             if not key:
                 continue
+            t_recv = now if heard is None or heard > now else heard
             if key == keys.target_out:
                 target = node.accept(key, payload, ("target",))
                 if target is None:
                     continue
-                if (problem := self.check_target(target, now)) is not None:
+                if (problem := self.check_target(target, t_recv)) is not None:
                     node.refuse(key, problem)
                 else:
-                    self._relay_target(target, now)
+                    self._relay_target(target, t_recv)
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
                 continue
-            if (problem := self.check_agent(msg, now)) is not None:  # (agent 999 would have no delivery key)
+            if (problem := self.check_agent(msg, t_recv)) is not None:  # (agent 999 would have no delivery key)
                 node.refuse(key, problem)
                 continue
             self.relay.update_pose(msg.src, msg.p, msg.t)
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
-                self._relay_phi(msg, now)
+                self._relay_phi(msg, t_recv)
 
     def check_agent(self, msg: M.TickMsg | M.PoseMsg, now: float) -> str | None:
         """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).

@@ -34,11 +34,11 @@ TARGET_GONE_GRACE = 1.0  # wall seconds to wait for a target's last states once 
 STALL_WARNING = 10.0  # wall seconds waiting on one step before saying who is holding the run up
 
 
-def token_item(sample: zenoh.Sample) -> tuple[str, bytes]:
+def token_item(sample: zenoh.Sample) -> tuple[str, bytes, None]:
     """An agent's or the target's liveliness token came or went (a kill, a restart), as an item of
-    the world's inbox: ``("@alive/<role>/<id>", b"1" or b"")``, handled in order with the messages."""
+    the world's inbox: ``("@alive/<role>/<id>", b"1" or b"", None)``, handled in order with the messages."""
     role, _, ident = str(sample.key_expr).rpartition("/alive/")[2].partition("/")
-    return f"@alive/{role}/{ident}", b"1" if sample.kind == zenoh.SampleKind.PUT else b""
+    return f"@alive/{role}/{ident}", b"1" if sample.kind == zenoh.SampleKind.PUT else b"", None
 
 
 class VirtualDriver:
@@ -73,8 +73,8 @@ class VirtualDriver:
         self._last_status = -math.inf
 
     # -- inputs ---------------------------------------------------------------
-    def _take(self, item: tuple[str, bytes]) -> None:
-        key, payload = item
+    def _take(self, item: tuple[str, bytes, float | None]) -> None:
+        key, payload, _ = item  # (when it was heard decides nothing here: the instant does)
         node, keys = self.node, self.node.keys
         if not key:
             return
@@ -133,7 +133,7 @@ class VirtualDriver:
     def release(self, t: float) -> None:
         """The launcher has applied the scripted faults of the hold at ``t``. Called under the lock."""
         self.released = max(self.released, t)
-        self.world.inbox.put(("", b""))
+        self.world.inbox.put(("", b"", None))
 
     def _hold(self, h: float) -> None:
         """Hold the run at ``h`` until the launcher has applied the faults scripted then: first
