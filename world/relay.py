@@ -133,6 +133,9 @@ class Copies:
         return out
 
 
+_new = tuple.__new__  # a Delivery without its generated constructor's extra call: Delivery(*fields), faster
+
+
 class Relay:
     """Range cutoff plus link model, with a delivery queue in virtual time.
 
@@ -210,7 +213,7 @@ class Relay:
             return []
         hit = in_range_matrix(self._xyz[row:row + 1], self._xyz, self.comm_range)[0]
         ids = self._ids
-        return [ids[r] for r in np.flatnonzero(hit).tolist() if r != row]
+        return [ids[r] for r in hit.nonzero()[0].tolist() if r != row]  # (flatnonzero of a row, without its wrapper)
 
     def pose(self, agent_id: int) -> Point | None:
         """Latest known position of an agent, or None."""
@@ -233,10 +236,13 @@ class Relay:
         if isinstance(fate, str):
             copies.add(dst, None, fate, distance)
             return
-        for time in fate:
-            heapq.heappush(self._heap, (time, self._counter, Delivery(time, kind, src, dst, seq, send_time, payload)))
+        for time in fate:  # (per copy, on the world's hot path: the tuple made directly, the columns appended inline)
+            heapq.heappush(self._heap, (time, self._counter, _new(Delivery, (time, kind, src, dst, seq, send_time, payload))))
             self._counter += 1
-            copies.add(dst, time, None, distance)
+            copies.dst.append(dst)
+            copies.due.append(time)
+            copies.reason.append(None)
+            copies.distance.append(distance)
 
     def phi_copies(
         self, src: int, payload: bytes, send_time: float, *, seq: int,
