@@ -45,6 +45,7 @@ import traceback
 from pathlib import Path
 from typing import IO, Any
 
+import psutil
 import setproctitle
 
 PROGRAMS = ("agent", "world", "target")  # what the server forks: ``python -m <one of these>``
@@ -83,7 +84,7 @@ class ForkedProcess:
             try:
                 pid, status = os.waitpid(self.pid, os.WNOHANG)
             except ChildProcessError:  # not this process's child after all (a bug): said, never guessed
-                if _exists(self.pid):
+                if psutil.pid_exists(self.pid):
                     return None
                 log.warning("pid %d ended, but not as this process's child: its exit status is unknown", self.pid)
                 self.returncode = UNKNOWN_EXIT
@@ -152,16 +153,6 @@ class ForkServer:
             self.proc.wait()
         if self.proc.stdout is not None:
             self.proc.stdout.close()
-
-
-def _exists(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _status(code: int | None) -> str:

@@ -14,6 +14,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import psutil
 import pytest
 
 from swarm.forkserver import ForkServer
@@ -125,17 +126,8 @@ def test_a_process_that_is_not_the_launchers_child_is_never_given_a_made_up_stat
     from swarm.forkserver import UNKNOWN_EXIT, ForkedProcess
 
     assert ForkedProcess(1).poll() is None  # init: alive, and nobody's child here
-    gone = next(pid for pid in range(4_194_303, 4_000_000, -1) if not _alive(pid))
+    gone = next(pid for pid in range(4_194_303, 4_000_000, -1) if not psutil.pid_exists(pid))
     with caplog.at_level("WARNING", logger="swarm.run"):
         assert ForkedProcess(gone).poll() == UNKNOWN_EXIT
     assert f"pid {gone} ended, but not as this process's child" in caplog.text
 
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
