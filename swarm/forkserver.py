@@ -116,8 +116,12 @@ class ForkServer:
         if os.environ.get("SWARM_SPAWN", "fork") == "exec" or not become_subreaper():
             return None
         env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-        proc = subprocess.Popen([sys.executable, "-m", "swarm.forkserver"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, start_new_session=True, env=env)
+        try:
+            proc = subprocess.Popen([sys.executable, "-m", "swarm.forkserver"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, start_new_session=True, env=env)
+        except OSError as exc:  # (no server: every process starts cold, as with SWARM_SPAWN=exec)
+            log.warning("the fork server did not start (%s); starting every process cold", exc)
+            return None
         return cls(proc)
 
     def can_start(self, args: list[str]) -> bool:
