@@ -46,11 +46,9 @@ from swarm.transport import options_from_args
 from world.faults import Active, NetworkFaults
 from world.link import LinkModel, LinkParams
 from world.relay import Copies, Delivery, Relay
-from world.virtual import VirtualDriver, token_item
+from world.virtual import WAKE, Item, VirtualDriver, token_item
 
 log = logging.getLogger("world")
-Item = tuple[str, bytes, float | None]  # the inbox's: (key, payload, when heard: the run's time, if started)
-WAKE: Item = ("", b"", None)  # an inbox item that only wakes the loop
 STATUS_PERIOD = 0.5  # wall seconds between status messages for the launcher
 GRACE = 0.5  # sim seconds after the duration to let in-flight copies land
 # After that, a world that fell behind keeps handling the messages still reaching it (the

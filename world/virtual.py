@@ -34,7 +34,11 @@ TARGET_GONE_GRACE = 1.0  # wall seconds to wait for a target's last states once 
 STALL_WARNING = 10.0  # wall seconds waiting on one step before saying who is holding the run up
 
 
-def token_item(sample: zenoh.Sample) -> tuple[str, bytes, None]:
+Item = tuple[str, bytes, float | None]  # the world's inbox: (key, payload, when heard: the run's time, if started)
+WAKE: Item = ("", b"", None)  # an inbox item that only wakes the loop
+
+
+def token_item(sample: zenoh.Sample) -> Item:
     """An agent's or the target's liveliness token came or went (a kill, a restart), as an item of
     the world's inbox: ``("@alive/<role>/<id>", b"1" or b"", None)``, handled in order with the messages."""
     role, _, ident = str(sample.key_expr).rpartition("/alive/")[2].partition("/")
@@ -73,7 +77,7 @@ class VirtualDriver:
         self._last_status = -math.inf
 
     # -- inputs ---------------------------------------------------------------
-    def _take(self, item: tuple[str, bytes, float | None]) -> None:
+    def _take(self, item: Item) -> None:
         key, payload, _ = item  # (when it was heard decides nothing here: the instant does)
         node, keys = self.node, self.node.keys
         if not key:
@@ -133,7 +137,7 @@ class VirtualDriver:
     def release(self, t: float) -> None:
         """The launcher has applied the scripted faults of the hold at ``t``. Called under the lock."""
         self.released = max(self.released, t)
-        self.world.inbox.put(("", b"", None))
+        self.world.inbox.put(WAKE)
 
     def _hold(self, h: float) -> None:
         """Hold the run at ``h`` until the launcher has applied the faults scripted then: first
