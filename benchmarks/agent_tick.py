@@ -117,7 +117,7 @@ def one_pass(sc: Scenario, ticks: int, m: int, folder: Path, parts: Parts | None
     """Run ``ticks`` ticks of a fresh core; per-tick medians in microseconds."""
     core = C.AgentCore(1, sc)
     dt = sc.control_dt
-    path = folder / "agent-1.jsonl"
+    path = folder / "agent-1.jsonl.gz"
     path.unlink(missing_ok=True)
     total, write, inbox, law, record = [], [], [], [], []
     clock = time.perf_counter

@@ -46,7 +46,7 @@ import numpy as np
 import psutil
 
 from benchmarks import floor_swarm
-from swarm import worldlog
+from swarm import logfile, worldlog
 from swarm.accounting import check_run
 from swarm.data import load_run
 from swarm.logfile import iter_jsonl
@@ -154,11 +154,11 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
     agents_cpu = sum(_cpu(data.events, f"agent-{i}") for i in data.agents)
     overhead = [m["latency"] - m["delay"] for m in data.messages
                 if m.get("type") == "phi" and m.get("outcome") == "delivered" and m["t_sent"] >= 0]
-    sent = len(worldlog.sent_records(iter_jsonl(out / "logs" / "world.jsonl"), "phi"))
+    sent = len(worldlog.sent_records(iter_jsonl(logfile.find(out / "logs", "world")), "phi"))
     copies = [m for m in data.messages if m.get("type") == "phi"]
     delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
     report = check_run(data)
-    log_bytes = sum(f.stat().st_size for f in (out / "logs").glob("*.jsonl"))
+    log_bytes = sum(f.stat().st_size for f in (out / "logs").glob("*.jsonl*"))
     return {
         "config": cfg.name, "n": cfg.n, "rate": cfg.rate, "phase": cfg.phase, "scale": scale,
         "cpu_per_tick_ms": 1e3 * agents_cpu / ticks,

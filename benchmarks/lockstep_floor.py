@@ -142,7 +142,7 @@ def agent(i: int, endpoint: str, epoch_file: Path, answer_bytes: int, out: Path,
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     done = threading.Event()
     answered = 0
-    tick = TickWork(out.with_suffix(".jsonl")) if work == "tick" else None
+    tick = TickWork(out.with_suffix(".jsonl.gz")) if work == "tick" else None
     warm = tick.warm(300)[100:] if tick is not None else []  # (the first hundred: imports, caches)
     in_swarm: list[float] = []  # thread CPU s of the work at each instant
     with _session(TransportOptions(connect=(endpoint,))) as session:

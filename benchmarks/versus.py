@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.emulator import _cpu
-from swarm import worldlog
+from swarm import logfile, worldlog
 from swarm.logfile import iter_jsonl
 
 REPO = Path(__file__).resolve().parent.parent
@@ -62,7 +62,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
     manifest = json.loads((run_dir / "manifest.json").read_text())
     logs = run_dir / "logs"
     agent_cpu, ticks, times = 0.0, 0, set()
-    for log in sorted(logs.glob("agent-*.jsonl")):
+    for log in sorted(logs.glob("agent-*.jsonl*")):  # (.jsonl from an older commit)
         events = []
         for record in iter_jsonl(log):
             if record.get("kind") == "tick":
@@ -71,7 +71,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
             elif record.get("kind") == "event":
                 events.append(record)
         agent_cpu += _cpu(events, log.stem)
-    records = list(iter_jsonl(logs / "world.jsonl"))
+    records = list(iter_jsonl(logfile.find(logs, "world")))
     world = [r for r in records if r.get("kind") == "event"]
     # Relay overhead (wall-clock runs): send stamp to publication, less the link delay drawn, in wall ms.
     scale = float(manifest.get("scale") or 1.0)
@@ -86,7 +86,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
         "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
         "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
         "relay_p50_ms": relay[0], "relay_p99_ms": relay[1],
-        "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl")) / 1e6,
+        "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl*")) / 1e6,
         "ready_s": float(manifest.get("ready_after", float("nan"))),
     }
 

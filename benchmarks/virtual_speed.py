@@ -65,7 +65,7 @@ import psutil
 from benchmarks import lockstep_floor
 from benchmarks.emulator import _cpu
 from swarm.logfile import iter_jsonl
-from swarm import access
+from swarm import access, logfile
 from swarm.transport import Keys, TransportOptions, open_session
 
 RUN_TIMEOUT = 900.0  # wall s for one swarm run, start-up included
@@ -256,14 +256,14 @@ def summarise(out: Path, case: Case, launcher_cpu: list[tuple[float, float]], wa
     times: set[float] = set()
     for i in range(1, case.n + 1):
         events = []
-        for record in iter_jsonl(logs / f"agent-{i}.jsonl"):
+        for record in iter_jsonl(logfile.find(logs, f"agent-{i}")):
             if record.get("kind") == "tick":
                 granted += 1
                 times.add(record["t"])
             elif record.get("kind") == "event":
                 events.append(record)
         agent_cpu += _cpu(events, f"agent-{i}")
-    world_events = [r for r in iter_jsonl(logs / "world.jsonl") if r.get("kind") == "event"]
+    world_events = [r for r in iter_jsonl(logfile.find(logs, "world")) if r.get("kind") == "event"]
     instants = len(times)
     epoch = float(manifest["epoch"])
     after = [(w, c) for w, c in launcher_cpu if w >= epoch]

@@ -62,7 +62,7 @@ from typing import Any
 import numpy as np
 
 from swarm import faults as F
-from swarm import refusals, worldlog
+from swarm import logfile, refusals, worldlog
 from swarm.data import RunData, load_run
 from swarm.logfile import LogFormatError, check_fields, check_kind, is_num, iter_jsonl_lines
 
@@ -289,7 +289,7 @@ class RunRecords:
     agents: dict[int, list[dict[str, Any]]] = field(default_factory=dict)
     world: list[dict[str, Any]] = field(default_factory=list)
     target: list[dict[str, Any]] = field(default_factory=list)
-    missing: list[str] = field(default_factory=list)  # logs the run should have and has not, e.g. "logs/world.jsonl"
+    missing: list[str] = field(default_factory=list)  # logs the run should have and has not, e.g. "logs/world.jsonl.gz"
 
     @classmethod
     def from_dir(cls, path: str | Path) -> RunRecords:
@@ -310,13 +310,13 @@ class RunRecords:
         n = int(data.manifest.get("n_agents") or (max(data.ids) if data.ids else 0))
         agents = {}
         for i in range(1, n + 1):
-            log = logs / f"agent-{i}.jsonl"
+            log = logfile.find(logs, f"agent-{i}")
             agents[i] = _read(log, ("tick", "wait", "drain", "event")) if log.exists() else []
-        world_log, target_log = logs / "world.jsonl", logs / "target.jsonl"
+        world_log, target_log = logfile.find(logs, "world"), logfile.find(logs, "target")
         world = _read(world_log, None) if world_log.exists() else []
         target = _read(target_log, ("state", "event")) if target_log.exists() else []
         duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
-        expected = [world_log, target_log, *(logs / f"agent-{i}.jsonl" for i in range(1, n + 1))]
+        expected = [world_log, target_log, *(logfile.find(logs, f"agent-{i}") for i in range(1, n + 1))]
         missing = [f"logs/{p.name}" for p in expected if not p.exists()]
         return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target, missing=missing)
 

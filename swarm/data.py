@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import worldlog
+from swarm import logfile, worldlog
 from swarm.logfile import check_fields, check_kind, is_int, iter_jsonl_lines
 from swarm.rundir import RunDir, open_existing
 
@@ -97,11 +97,11 @@ def load_run(path: str | Path) -> RunData:
     _require_logs(run)
     agents = {}
     events: list[dict[str, Any]] = []
-    for log in sorted(run.logs.glob("agent-*.jsonl")):
+    for name, log in logfile.logs_in(run.logs, "agent-*").items():
         try:
-            ident = int(log.stem.split("-", 1)[1])
+            ident = int(name.split("-", 1)[1])
         except ValueError:
-            continue  # not an agent's log (agent-<i>.jsonl)
+            continue  # not an agent's log (agent-<i>.jsonl.gz)
         records = _read(log)
         ticks = [r for r in records if r.get("kind") == "tick"]
         agents[ident] = _agent_track(ident, ticks)

@@ -475,7 +475,7 @@ class Launcher:
                 print(f"swarm run: {status}", file=sys.stderr)
         if self.write_failed and not status.startswith("failed"):
             status = f"failed: {self.write_failed}"
-        refused = refusals.count({n: outcome.events(self.run_dir.logs / f"{n}.jsonl") for n in last})
+        refused = refusals.count({n: outcome.events(self.run_dir.role_log(n)) for n in last})
         if refused.total:
             print(f"swarm run: {refused.text()}", file=sys.stderr)
         try:

@@ -16,10 +16,13 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from swarm import logfile
+
 WALL_FIELDS = frozenset({"cpu", "pid", "epoch", "t_wall"})
 """Record fields that hold wall-clock facts (CPU seconds, process ids, the start's unix time)."""
 
-NOT_COMPARED = ("launcher.jsonl",)
+NOT_COMPARED = ("launcher",)
+"""Logs (by name) not compared."""
 
 
 class Difference(NamedTuple):
@@ -40,27 +43,26 @@ class Difference(NamedTuple):
 
 
 def _records(path: Path) -> Iterator[Any]:
-    with path.open("rb") as f:
-        for line in f:
-            try:
-                record = json.loads(line)
-            except ValueError:
-                yield line  # compared as bytes: a torn line equals only the same torn line
-                continue
-            if isinstance(record, dict):
-                for key in WALL_FIELDS & record.keys():
-                    del record[key]
-            yield record
+    for line in logfile.read(path).splitlines(keepends=True):
+        try:
+            record = json.loads(line)
+        except ValueError:
+            yield line  # compared as bytes: a torn line equals only the same torn line
+            continue
+        if isinstance(record, dict):
+            for key in WALL_FIELDS & record.keys():
+                del record[key]
+        yield record
 
 
 def differences(first: Path, second: Path, *, limit: int = 10) -> list[Difference]:
     """The first ``limit`` differences between the logs of two run directories."""
     out: list[Difference] = []
-    names = {p.name for d in (first, second) for p in (d / "logs").glob("*.jsonl")} - set(NOT_COMPARED)
-    for name in sorted(names):
-        a, b = first / "logs" / name, second / "logs" / name
-        if not (a.exists() and b.exists()):
-            out.append(Difference(name, 0, None, None))
+    ours, theirs = logfile.logs_in(first / "logs"), logfile.logs_in(second / "logs")
+    for name in sorted((ours.keys() | theirs.keys()) - set(NOT_COMPARED)):
+        a, b = ours.get(name), theirs.get(name)
+        if a is None or b is None:
+            out.append(Difference(f"{name}{logfile.SUFFIX}", 0, None, None))
             continue
         ia, ib = _records(a), _records(b)
         line = 0
@@ -70,7 +72,7 @@ def differences(first: Path, second: Path, *, limit: int = 10) -> list[Differenc
             if ra is None and rb is None:
                 break
             if ra != rb:
-                out.append(Difference(name, line, ra, rb))
+                out.append(Difference(a.name, line, ra, rb))
                 if ra is None or rb is None:
                     break
         if len(out) >= limit:

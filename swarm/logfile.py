@@ -1,9 +1,17 @@
-"""Append-only JSON Lines logs: one record per line, flushed often.
+"""Append-only logs of JSON records, one per line, gzip-compressed, flushed often.
 
-Every process writes its own log into the run directory while it runs.  The
-writer flushes at least every ``flush_interval`` seconds of wall time, so a
-process that is killed loses at most that much; the reader skips a torn last
-line (the one being written at the kill) and says so.
+Every process writes its own log into the run directory while it runs, as
+``<name>.jsonl.gz``: JSON Lines in one gzip stream (``zcat agent-1.jsonl.gz | jq``
+reads it).  The writer flushes at least every ``flush_interval`` seconds of wall
+time, each flush ending on a deflate sync point, so a process that is killed
+loses at most that much and everything before decodes; the reader skips a torn
+last line (the one being written at the kill) and says so.  Plain ``.jsonl``
+logs (older runs, hand-made ones) read the same.
+
+Why compressed: a tick record is some 950 bytes of JSON, 50 of them a second per
+agent, and the world writes as much again; gzip at level 1 takes them to a third
+or less (2.7x an agent's, 3.9x the world's), for 4 us of CPU per record with
+ISA-L's implementation (``isal``; zlib's own takes 10 us and compresses less).
 """
 
 from __future__ import annotations
@@ -11,63 +19,161 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
+import struct
+import threading
 import time
+import zlib
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
 import orjson
+from isal import isal_zlib as _deflate  # ISA-L's deflate: the same gzip, 2.4x faster than zlib's here
 
 log = logging.getLogger(__name__)
+
+SUFFIX = ".jsonl.gz"
+"""What a log is called: ``logs/<name>.jsonl.gz``."""
+PLAIN_SUFFIX = ".jsonl"
+"""The uncompressed form, still read (older runs, logs made by hand)."""
+GZIP = 31  # zlib's wbits for a gzip container
+LEVEL = 1
 
 
 class LogFormatError(ValueError):
     """A log line that is not a JSON object, with file and line number."""
 
 
+def find(folder: Path, name: str) -> Path:
+    """The log ``name`` (``agent-1``, ``world``...) in ``folder``: the compressed one if it
+    exists, else a plain one if that exists, else where a new one is written (compressed)."""
+    compressed = folder / f"{name}{SUFFIX}"
+    if not compressed.exists():
+        plain = folder / f"{name}{PLAIN_SUFFIX}"
+        if plain.exists():
+            return plain
+    return compressed
+
+
+def name_of(path: Path) -> str:
+    """The log's name: ``agent-1`` for ``agent-1.jsonl.gz`` or ``agent-1.jsonl``."""
+    for suffix in (SUFFIX, PLAIN_SUFFIX):
+        if path.name.endswith(suffix):
+            return path.name[: -len(suffix)]
+    return path.name
+
+
+def logs_in(folder: Path, pattern: str = "*") -> dict[str, Path]:
+    """The logs in ``folder`` whose names match ``pattern``, by name, in name order (a
+    compressed log wins over a plain one of the same name)."""
+    found = {name_of(p): p for p in folder.glob(f"{pattern}{PLAIN_SUFFIX}")}
+    found.update((name_of(p), p) for p in folder.glob(f"{pattern}{SUFFIX}"))
+    return dict(sorted(found.items()))
+
+
+def chunks(path: Path, size: int = 1 << 20) -> Iterator[bytes]:
+    """The text of a log in pieces, decompressed if it is gzip: what a writer has flushed so
+    far, even from a stream that a kill (or a writer still at work) left without its end."""
+    with path.open("rb") as f:
+        if not path.name.endswith(".gz"):
+            while piece := f.read(size):
+                yield piece
+            return
+        inflate = zlib.decompressobj(GZIP)
+        while piece := f.read(size):
+            while piece:
+                try:
+                    yield inflate.decompress(piece)
+                except zlib.error as exc:
+                    raise LogFormatError(f"{path}: not a readable gzip log ({exc})") from None
+                if not inflate.eof:
+                    break
+                # one member ended (a restarted process appends another): the next starts here
+                piece, inflate = inflate.unused_data, zlib.decompressobj(GZIP)
+
+
+def read(path: Path) -> bytes:
+    """The whole text of a log (see :func:`chunks`)."""
+    return b"".join(chunks(path))
+
+
 _ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS | orjson.OPT_APPEND_NEWLINE
 
 
 class JsonlWriter:
-    """Write records to ``path`` as JSON lines; flush every ``flush_interval`` s."""
+    """Write records to ``path`` as JSON lines; flush every ``flush_interval`` s.
+
+    A path ending in ``.gz`` is written as one gzip stream: records wait in memory and are
+    compressed at each flush, which ends on a sync point so that a reader decodes all of them.
+    Threads may share a writer (the launcher's events come from several): one at a time
+    compresses and writes, so the stream's pieces reach the file in the order they were made.
+    """
 
     def __init__(
         self, path: Path, *, flush_interval: float = 0.1, clock: Callable[[], float] = time.monotonic
     ) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
-        _drop_torn_tail(path)
+        self._deflate = _deflate.compressobj(LEVEL, _deflate.DEFLATED, GZIP) if path.name.endswith(".gz") else None
+        if self._deflate is None:
+            _drop_torn_tail(path)
+        else:
+            _end_torn_stream(path)
         self._file: IO[bytes] = path.open("ab")
+        self._pending: list[bytes] = []
+        self._lock = threading.Lock()
         self._clock = clock
         self._interval = flush_interval
         self._last_flush = clock()
         self.count = 0
 
     def write(self, record: dict[str, Any]) -> None:
-        # orjson: 10-15x faster than json.dumps on these records, and the world writes one per
-        # message copy.  A non-finite float is written as null (valid JSON, read back as None/NaN);
-        # the tick records refuse them before this point (see finite()).
-        self._file.write(orjson.dumps(record, option=_ORJSON))
-        self.count += 1
-        now = self._clock()
-        if now - self._last_flush >= self._interval:
-            self.flush()
-            self._last_flush = now
+        # orjson: 10-15x faster than json.dumps on these records.  A non-finite float is written as
+        # null (valid JSON, read back as None/NaN); the tick records refuse them before this point
+        # (see finite()).
+        line = orjson.dumps(record, option=_ORJSON)
+        with self._lock:
+            if self._deflate is None:
+                self._file.write(line)
+            else:
+                self._pending.append(line)
+            self.count += 1
+            now = self._clock()
+            if now - self._last_flush >= self._interval:
+                self._flush()
+                self._last_flush = now
 
     @property
     def closed(self) -> bool:
         return self._file.closed
 
     def flush(self) -> None:
+        with self._lock:
+            self._flush()
+
+    def _flush(self) -> None:
+        if self._pending and self._deflate is not None:
+            text = b"".join(self._pending)
+            self._pending.clear()
+            self._file.write(self._deflate.compress(text) + self._deflate.flush(_deflate.Z_SYNC_FLUSH))
         self._file.flush()
 
     def close(self) -> None:
-        """Flush and close; if the flush fails (disk full) the file is closed all the same, and
-        the error raised."""
+        """Flush, end the gzip stream, and close; if the flush fails (disk full) the file is
+        closed all the same, and the error raised."""
+        with self._lock:
+            self._close()
+
+    def _close(self) -> None:
         if self._file.closed:
             return
         try:
+            self._flush()
+            if self._deflate is not None:
+                self._file.write(self._deflate.flush())  # the stream's end: its length and CRC
+                self._deflate = None
             self._file.flush()
         finally:
             try:
@@ -82,6 +188,56 @@ class JsonlWriter:
 
     def __exit__(self, *exc: tuple[type[BaseException] | None, BaseException | None, TracebackType | None]) -> None:
         self.close()
+
+
+def _end_torn_stream(path: Path) -> None:
+    """Before appending to a gzip log (a restarted agent continues its predecessor's): a killed
+    writer left its stream without an end, after which nothing appended could be read.
+
+    Its last flush ended on a sync point (the writer compresses whole records only), so the
+    stream is ended where it stands: an empty final block and the trailer (CRC and length of its
+    text), appended, so that a reader following the file keeps its place. Only if the kill tore a
+    flush in two is the log written again whole, as one ended stream without its torn last line.
+    """
+    try:
+        if path.stat().st_size == 0:  # (nothing written yet; or a device, which reads forever)
+            return
+        with path.open("rb") as f:
+            data = f.read()
+    except FileNotFoundError:
+        return
+    inflate, member, ended, rest = zlib.decompressobj(GZIP), [], True, data
+    texts: list[bytes] = []
+    try:
+        while rest:
+            member.append(inflate.decompress(rest))
+            if not inflate.eof:
+                ended = False
+                break
+            texts += member
+            rest, inflate, member = inflate.unused_data, zlib.decompressobj(GZIP), []
+    except zlib.error as exc:
+        raise LogFormatError(f"{path}: not a readable gzip log ({exc}); not appending to it") from None
+    if ended:
+        return  # every stream ended (or the file is empty): a new one may follow
+    text = b"".join(member)
+    if data.endswith(_SYNC_POINT) and text.endswith(b"\n"):
+        with path.open("ab") as f:
+            f.write(_FINAL_EMPTY_BLOCK + struct.pack("<II", zlib.crc32(text), len(text) & 0xFFFFFFFF))
+        return
+    whole = b"".join(texts) + text
+    cut = whole.rfind(b"\n") + 1
+    if cut < len(whole):
+        log.warning("%s: dropped a torn last line of %d bytes before appending", path, len(whole) - cut)
+    deflate = _deflate.compressobj(LEVEL, _deflate.DEFLATED, GZIP)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        f.write(deflate.compress(whole[:cut]) + deflate.flush())
+    os.replace(tmp, path)
+
+
+_SYNC_POINT = b"\x00\x00\xff\xff"  # how a sync flush ends: an empty stored block
+_FINAL_EMPTY_BLOCK = b"\x03\x00"  # a final, empty fixed-Huffman block: what zlib ends a stream with after a sync
 
 
 def _drop_torn_tail(path: Path) -> None:
@@ -114,8 +270,8 @@ def iter_jsonl(path: Path) -> Iterator[dict[str, Any]]:
 
 def iter_jsonl_lines(path: Path) -> Iterator[tuple[int, dict[str, Any]]]:
     """:func:`iter_jsonl` with each record's line number (from 1), for messages that name it."""
-    with path.open("r", encoding="utf-8", errors="replace") as f:
-        lines = f.readlines()
+    parts = read(path).decode("utf-8", errors="replace").split("\n")
+    lines = [part + "\n" for part in parts[:-1]] + ([parts[-1]] if parts[-1] else [])
     for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
@@ -179,7 +335,7 @@ def check_fields(where: str, record: Mapping[str, Any], fields: Mapping[str, str
     that ``record`` lacks or has in another shape.
 
     Every reader of the logs checks what it reads this way, so that a damaged record gives one
-    line naming the file and line (``where``, e.g. ``logs/agent-1.jsonl:204``), the record and the
+    line naming the file and line (``where``, e.g. ``logs/agent-1.jsonl.gz:204``), the record and the
     field, instead of a ``KeyError`` from deep inside the reader.
     """
     for name, shape in fields.items():

@@ -102,7 +102,7 @@ class Node:
         except AccessError as exc:
             raise SystemExit(f"{role} {ident}: {exc}") from None
         name = f"agent-{ident}" if role == "agent" else role
-        self._writer = JsonlWriter(self.run.logs / f"{name}.jsonl")
+        self._writer = JsonlWriter(self.run.role_log(name))
         self._write_lock = threading.Lock()
         self.started = threading.Event()
         self.stopping = threading.Event()  # the run is over for this process (its loop ends)

@@ -9,36 +9,33 @@ with the problem in its manifest.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from swarm import logfile
+
 EXPECTED_STOPS = ("duration reached", "launcher said stop")
 """Why a process may stop at the end of a good run: its time is over, or the launcher said so."""
 TAIL = 1 << 16  # bytes read from a log's end to find its stop event
-CHUNK = 1 << 20
 
 
 def count(path: Path, needle: bytes) -> int:
-    """How often ``needle`` occurs in the file, read in chunks. Each chunk is searched with the
-    last ``len(needle) - 1`` bytes before it, which hold no whole needle: one split between two
-    chunks is found once, and none twice."""
+    """How often ``needle`` occurs in the log's text, read in pieces. Each piece is searched with
+    the last ``len(needle) - 1`` bytes before it, which hold no whole needle: one split between
+    two pieces is found once, and none twice."""
     total, carry = 0, b""
-    with open(path, "rb") as f:
-        while chunk := f.read(CHUNK):
-            data = carry + chunk
-            total += data.count(needle)
-            carry = data[len(data) - len(needle) + 1:] if len(needle) > 1 else b""
+    for piece in logfile.chunks(path):
+        data = carry + piece
+        total += data.count(needle)
+        carry = data[max(0, len(data) - len(needle) + 1):] if len(needle) > 1 else b""  # (max: a short piece)
     return total
 
 
 def stop_event(path: Path) -> dict[str, Any] | None:
     """The process's last ``stop`` event, from the end of its log; None if it wrote none."""
-    with open(path, "rb") as f:
-        f.seek(max(0, os.path.getsize(path) - TAIL))
-        lines = f.read().splitlines()
-    for line in reversed(lines):
+    text = logfile.read(path)
+    for line in reversed(text[max(0, len(text) - TAIL):].splitlines()):
         if b'"event":"stop"' in line:
             try:
                 record = json.loads(line)
@@ -53,15 +50,14 @@ def events(path: Path) -> Iterator[dict[str, Any]]:
     """The events of a log, without parsing its other records (the end of a run reads them all)."""
     if not path.is_file():
         return
-    with open(path, "rb") as f:
-        for line in f:
-            if b'"kind":"event"' in line:
-                try:
-                    record = json.loads(line)
-                except ValueError:  # (a torn last line: the readers say so; here it holds no count)
-                    continue
-                if isinstance(record, dict):
-                    yield record
+    for line in logfile.read(path).splitlines():
+        if b'"kind":"event"' in line:
+            try:
+                record = json.loads(line)
+            except ValueError:  # (a torn last line: the readers say so; here it holds no count)
+                continue
+            if isinstance(record, dict):
+                yield record
 
 
 def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> list[str]:
@@ -72,17 +68,17 @@ def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> li
     """
     names, killed = list(names), set(killed)
     found: list[str] = []
-    missing = [n for n in names if not (logs / f"{n}.jsonl").is_file()]
-    found += [f"{n} wrote no log ({logs / f'{n}.jsonl'} is missing)" for n in missing]
+    missing = [n for n in names if not logfile.find(logs, n).is_file()]
+    found += [f"{n} wrote no log ({logfile.find(logs, n)} is missing)" for n in missing]
     agents = [n for n in names if n.startswith("agent-") and n not in missing]
-    if agents and not any(count(logs / f"{n}.jsonl", b'"kind":"tick"') for n in agents):
+    if agents and not any(count(logfile.find(logs, n), b'"kind":"tick"') for n in agents):
         found.append("no agent ticked")
-    if "world" in names and "world" not in missing and not count(logs / "world.jsonl", b'"kind":"sent"'):
+    if "world" in names and "world" not in missing and not count(logfile.find(logs, "world"), b'"kind":"sent"'):
         found.append("the world relayed nothing")
     for n in names:
         if n in missing or n in killed:
             continue
-        stop = stop_event(logs / f"{n}.jsonl")
+        stop = stop_event(logfile.find(logs, n))
         if stop is None:
             found.append(f"{n} logged no stop event")
         elif stop.get("reason") not in EXPECTED_STOPS:

@@ -3,7 +3,7 @@
 An ideal run and an emulated run write the same files with the same records,
 so one loader, one exporter and one analysis serve both.
 
-``logs/agent-<i>.jsonl``, one ``tick`` record per control tick::
+``logs/agent-<i>.jsonl.gz``, one ``tick`` record per control tick::
 
     {"kind": "tick", "t": sim time, "k": tick index, "p": position after the
      tick's input was chosen (the pose at t), "u", "u1", "u2", "u3", "ut",
@@ -14,7 +14,7 @@ so one loader, one exporter and one analysis serve both.
      whose repulsion the guard saturated, "on_axis", "limited",
      "tp": target position used, "late": how late the tick ran in sim s}
 
-``logs/target.jsonl``, one ``state`` record per publication::
+``logs/target.jsonl.gz``, one ``state`` record per publication::
 
     {"kind": "state", "t", "p", "v", "seq"}
 

@@ -7,11 +7,13 @@ Layout (the same for ideal and emulated runs)::
         manifest.json     run id, kind (sim / emulation), mode, times, versions,
                           command, and for emulated runs every process with
                           its pid, role, start/stop time and exit status
-        logs/agent-<i>.jsonl   each agent's ticks (see swarm.records)
-        logs/target.jsonl      the target's published states
-        logs/world.jsonl       emulated runs: every message the world heard, with the fate of each
-                               copy, and every publication (see swarm.worldlog)
-        logs/launcher.jsonl    emulated runs: lifecycle events
+        logs/agent-<i>.jsonl.gz   each agent's ticks (see swarm.records)
+        logs/target.jsonl.gz      the target's published states
+        logs/world.jsonl.gz       emulated runs: every message the world heard, with the fate of
+                                  each copy, and every publication (see swarm.worldlog)
+        logs/launcher.jsonl.gz    emulated runs: lifecycle events
+
+    Each log is JSON Lines in one gzip stream (see swarm.logfile).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from typing import Any
 
 import psutil
 
+from swarm import logfile
 from swarm.scenario import Scenario
 
 DEFAULT_BASE = Path("runs")
@@ -66,10 +69,10 @@ class RunDir:
         return self.path / "logs"
 
     def agent_log(self, i: int) -> Path:
-        return self.logs / f"agent-{i}.jsonl"
+        return logfile.find(self.logs, f"agent-{i}")
 
     def role_log(self, role: str) -> Path:
-        return self.logs / f"{role}.jsonl"
+        return logfile.find(self.logs, role)
 
     def save_manifest(self) -> None:
         """Write the manifest, then rename it into place: a reader never sees a half-written one.

@@ -1,4 +1,4 @@
-"""The world's log, ``logs/world.jsonl``: its format, and the one place that reads it.
+"""The world's log, ``logs/world.jsonl.gz``: its format, and the one place that reads it.
 
 This module defines the format; every reader (the accounting, the loader and
 the analysis, the benchmarks, the tests of live runs) goes through it.  Times

@@ -3,7 +3,7 @@
 It publishes its state at t = 0 as soon as the start message arrives (before
 the epoch), so agents know the target before their first tick; then at
 ``target.rate`` Hz.  Each publication is also a ``state`` record in
-``logs/target.jsonl``.
+``logs/target.jsonl.gz``.
 """
 
 from __future__ import annotations

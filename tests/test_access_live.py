@@ -18,9 +18,10 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import runlogs
 from harness import ProcessSpawner, wait_for
 
-from swarm import access
+from swarm import access, logfile
 from swarm import messages as M
 from swarm.transport import Keys, TransportError, TransportOptions, open_session
 
@@ -51,7 +52,7 @@ def forgeries(keys: Keys) -> list[tuple[str, bytes]]:
 
 
 def records(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in runlogs.text(path).splitlines() if line.strip()]
 
 
 def test_forgeries_with_a_login_of_the_run_are_refused_and_the_run_is_unaffected(
@@ -63,8 +64,8 @@ def test_forgeries_with_a_login_of_the_run_are_refused_and_the_run_is_unaffected
          "--set", f"time.duration={DURATION}", "--set", "time.scale=1"],
         name="swarm-run",
     )
-    wait_for(lambda: (out / "logs" / "agent-1.jsonl").exists()
-             and (out / "logs" / "agent-1.jsonl").read_text().count('"kind":"tick"') >= 10,
+    wait_for(lambda: runlogs.log(out, "agent-1").exists()
+             and runlogs.text(runlogs.log(out, "agent-1")).count('"kind":"tick"') >= 10,
              30, what="agent-1 ticking", watch=[launcher])
     manifest = json.loads((out / "manifest.json").read_text())
     endpoint, keys = manifest["endpoint"], Keys(manifest["run_id"])
@@ -87,7 +88,7 @@ def test_forgeries_with_a_login_of_the_run_are_refused_and_the_run_is_unaffected
     assert launcher.wait(60) == 0, launcher.output()
     assert json.loads((out / "manifest.json").read_text())["status"] == "finished"
     logs = out / "logs"
-    states = {r["seq"]: r for r in records(logs / "target.jsonl") if r.get("kind") == "state"}
+    states = {r["seq"]: r for r in records(logfile.find(logs, "target")) if r.get("kind") == "state"}
 
     def real_target(tick: dict[str, Any]) -> bool:
         """The tick's target is a state the target published, carried forward by its age."""
@@ -95,14 +96,14 @@ def test_forgeries_with_a_login_of_the_run_are_refused_and_the_run_is_unaffected
         return all(abs(tp - (p + v * tick["target_age"])) < 1e-6 for tp, p, v in zip(tick["tp"], s["p"], s["v"]))
 
     for j in range(1, N + 1):
-        recs = records(logs / f"agent-{j}.jsonl")
+        recs = records(logfile.find(logs, f"agent-{j}"))
         ticks = [r for r in recs if r.get("kind") == "tick"]
         assert ticks[-1]["t"] >= DURATION - 0.05, j
         assert all(set(t["nbrs"]) <= set(range(1, N + 1)) - {j} for t in ticks), j
         assert all(real_target(t) for t in ticks), j
         (stop,) = [r for r in recs if r.get("event") == "stop"]
         assert stop["reason"] == "duration reached" and stop["malformed"] == {}, (j, stop)
-    world_stop = [r for r in records(logs / "world.jsonl") if r.get("event") == "stop"]
+    world_stop = [r for r in records(logfile.find(logs, "world")) if r.get("event") == "stop"]
     assert world_stop[0]["malformed"] == {}, world_stop
     for path in logs.glob("*.out"):
         assert "Traceback" not in path.read_text(), path

@@ -44,7 +44,6 @@ through ``swarm check``.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections import Counter
@@ -76,6 +75,7 @@ from swarm.accounting import (
     format_report,
 )
 from swarm.data import load_run
+from swarm.logfile import JsonlWriter
 from swarm.scenario import load
 
 Rec = dict[str, Any]
@@ -1157,8 +1157,9 @@ def write_run(rec: RunRecords, path: Path, *, kind: str = "emulation", n_agents:
     for name, more in (extra or {}).items():
         logs[name] = logs.get(name, []) + more
     for name, records in logs.items():
-        with (run.logs / f"{name}.jsonl").open("w", encoding="utf-8") as f:
-            f.writelines(json.dumps(r) + "\n" for r in records)
+        with JsonlWriter(run.role_log(name)) as writer:
+            for r in records:
+                writer.write(r)
     return run.path
 
 
@@ -1179,7 +1180,7 @@ def test_the_number_of_agents_comes_from_the_manifest_or_the_logs(tmp_path: Path
     path = write_run(rec, tmp_path / "run", n_agents=0)
     assert RunRecords.from_dir(path).n == rec.n  # no n_agents: the highest agent id logged
     path4 = write_run(rec, tmp_path / "run4", n_agents=4)
-    (path4 / "logs" / "agent-4.jsonl").touch()  # its writer opened the log, then it died
+    (path4 / "logs" / "agent-4.jsonl.gz").touch()  # its writer opened the log, then it died
     gathered = RunRecords.from_dir(path4)
     assert gathered.n == 4 and gathered.agents[4] == []  # an agent that never logged
 
@@ -1190,17 +1191,17 @@ def test_a_run_directory_with_missing_logs_gathers_what_there_is(tmp_path: Path)
     run, naming them: swarm check exits 2; the records gathered from a loaded run name them too.)"""
     path = write_run(RunRecords(n=0), tmp_path / "run", n_agents=0)
     data = load_run(path)
-    for log in (path / "logs").glob("*.jsonl"):
+    for log in (path / "logs").glob("*.jsonl.gz"):
         log.unlink()
-    with pytest.raises(FileNotFoundError, match=r"target\.jsonl, .*world\.jsonl are missing"):
+    with pytest.raises(FileNotFoundError, match=r"target\.jsonl\.gz, .*world\.jsonl\.gz are missing"):
         load_run(path)
     gathered = RunRecords.from_run(data)
     assert (gathered.n, gathered.agents, gathered.world, gathered.target) == (0, {}, [], [])
-    assert gathered.missing == ["logs/world.jsonl", "logs/target.jsonl"]
+    assert gathered.missing == ["logs/world.jsonl.gz", "logs/target.jsonl.gz"]
     report = check(gathered, slack=0.25)
     assert not report.ok and report.slack == 0.25 and report.counts.sent == 0
     assert [x.text for x in report.unexplained["missing_log"]] == [
-        "logs/world.jsonl is missing", "logs/target.jsonl is missing"]
+        "logs/world.jsonl.gz is missing", "logs/target.jsonl.gz is missing"]
     assert list(report.unexplained) == ["missing_log", "no_ticks"]
 
 
@@ -1208,11 +1209,11 @@ def test_a_missing_agent_log_is_named(tmp_path: Path) -> None:
     rec, _ = simulate(plan_for("world_early", world_lag=0.03))
     path = write_run(rec, tmp_path / "run")
     data = load_run(path)
-    (path / "logs" / "agent-2.jsonl").unlink()
-    with pytest.raises(FileNotFoundError, match=r"agent-2\.jsonl is missing"):
+    (path / "logs" / "agent-2.jsonl.gz").unlink()
+    with pytest.raises(FileNotFoundError, match=r"agent-2\.jsonl\.gz is missing"):
         load_run(path)
     report = check_run(data)
-    assert [x.text for x in report.unexplained["missing_log"]] == ["logs/agent-2.jsonl is missing"]
+    assert [x.text for x in report.unexplained["missing_log"]] == ["logs/agent-2.jsonl.gz is missing"]
 
 
 @pytest.mark.parametrize(("scenario", "duplicate"), [({}, 0.0), ({"network": {}}, 0.0),
@@ -1556,16 +1557,16 @@ def test_a_missing_log_is_reported_with_its_name_as_the_record(tmp_path: Path) -
     rec, _ = simulate(plan_for("world_early", world_lag=0.03))
     path = write_run(rec, tmp_path / "run")
     data = load_run(path)
-    (path / "logs" / "agent-1.jsonl").unlink()
-    (path / "logs" / "world.jsonl").unlink()
+    (path / "logs" / "agent-1.jsonl.gz").unlink()
+    (path / "logs" / "world.jsonl.gz").unlink()
     report = check_run(data)
     findings = report.unexplained["missing_log"]
     assert [(x.kind, x.text, x.record) for x in findings] == [
-        ("missing_log", "logs/world.jsonl is missing", {"log": "logs/world.jsonl"}),
-        ("missing_log", "logs/agent-1.jsonl is missing", {"log": "logs/agent-1.jsonl"})]
+        ("missing_log", "logs/world.jsonl.gz is missing", {"log": "logs/world.jsonl.gz"}),
+        ("missing_log", "logs/agent-1.jsonl.gz is missing", {"log": "logs/agent-1.jsonl.gz"})]
     lines = format_report(report).splitlines()
     assert f"unexplained missing_log: 2 ({UNEXPLAINED['missing_log']})" in lines
-    assert "    logs/agent-1.jsonl is missing" in lines
+    assert "    logs/agent-1.jsonl.gz is missing" in lines
 
 
 def test_missing_tick_indices_are_counted_from_the_first_logged() -> None:

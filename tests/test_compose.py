@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import runlogs
 from harness import ManagedProcess, ProcessSpawner, wait_for
 
 from swarm.scenario import load
@@ -158,7 +159,7 @@ def entry(processes: ProcessSpawner, args: list[str], name: str, wait: float = 3
 
 
 def records(log: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in runlogs.text(log).splitlines() if line.strip()]
 
 
 def last_tick(log: Path) -> float:
@@ -194,10 +195,10 @@ def test_the_compose_design_runs_with_an_external_launcher(processes: ProcessSpa
         assert p["external"] is True and p["pid"] is None, name
         assert (p["status"], p["died_early"]) == ("left the run", False), name
         assert p["start"] <= p["stop"], name
-        start_event = [r for r in records(out / "logs" / f"{name}.jsonl") if r.get("event") == "start"]
+        start_event = [r for r in records(runlogs.log(out, name)) if r.get("event") == "start"]
         assert start_event and start_event[0]["pid"] == nodes[name].pid  # the processes compose would run
     for i in (1, 2, 3):
-        assert last_tick(out / "logs" / f"agent-{i}.jsonl") >= 2.0 - 0.02
+        assert last_tick(runlogs.log(out, f"agent-{i}")) >= 2.0 - 0.02
     assert not list(out.glob("logs/*.out"))  # the launcher spawned nothing
 
 
@@ -206,8 +207,8 @@ def test_an_external_agent_that_dies_is_reported(processes: ProcessSpawner, tmp_
     out = tmp_path / "run"
     with start_router() as (_, endpoint):
         launcher, nodes = start_like_compose(processes, out, endpoint, duration=4.0)
-        wait_for(lambda: (out / "logs" / "agent-2.jsonl").exists()
-                 and (out / "logs" / "agent-2.jsonl").read_text().count('"kind":"tick"') >= 5,
+        wait_for(lambda: runlogs.log(out, "agent-2").exists()
+                 and runlogs.text(runlogs.log(out, "agent-2")).count('"kind":"tick"') >= 5,
                  30, what="agent-2 ticking", watch=[launcher])
         os.kill(nodes["agent-2"].pid, signal.SIGKILL)  # a container killed mid-run
         assert launcher.wait(60) == 1, launcher.output()
@@ -219,7 +220,7 @@ def test_an_external_agent_that_dies_is_reported(processes: ProcessSpawner, tmp_
     assert entries["agent-2"]["died_early"] is True
     assert [e["died_early"] for name, e in entries.items() if name != "agent-2"] == [False] * 4
     for i in (1, 3):
-        assert last_tick(out / "logs" / f"agent-{i}.jsonl") >= 4.0 - 0.02
+        assert last_tick(runlogs.log(out, f"agent-{i}")) >= 4.0 - 0.02
 
 
 def test_the_entry_point_refuses_to_join_a_run_that_is_over(processes: ProcessSpawner, tmp_path: Path) -> None:

@@ -44,9 +44,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+import runlogs
 from harness import ProcessSpawner, wait_for
 
-from swarm import cli, worldlog
+from swarm import cli, logfile, worldlog
 from swarm.data import RunData, export_csv, load_run
 from swarm.logfile import iter_jsonl
 from swarm.scenario import dumps_toml, load
@@ -74,22 +75,15 @@ class Tail:
     """The events of a JSON Lines log, read incrementally while it grows."""
 
     def __init__(self, path: Path) -> None:
-        self.path = path
-        self.offset = 0
+        self.lines = runlogs.Follow(path)
         self.events: list[dict[str, Any]] = []
 
     def poll(self) -> list[dict[str, Any]]:
-        if self.path.exists():
-            with self.path.open("rb") as f:
-                f.seek(self.offset)
-                chunk = f.read()
-            end = chunk.rfind(b"\n") + 1  # complete lines only
-            self.offset += end
-            for line in chunk[:end].splitlines():
-                if b'"event"' in line:
-                    record = json.loads(line)
-                    if record.get("kind") == "event":
-                        self.events.append(record)
+        for line in self.lines.new_lines():
+            if b'"event"' in line:
+                record = json.loads(line)
+                if record.get("kind") == "event":
+                    self.events.append(record)
         return self.events
 
 
@@ -115,7 +109,7 @@ class Live:
     def events(self) -> list[dict[str, Any]]:
         if not self.tails:
             logs = self.path / "logs"
-            self.tails = [Tail(logs / f"{n}.jsonl") for n in ("launcher", "world", "agent-1", "agent-2", "agent-3")]
+            self.tails = [Tail(logfile.find(logs, n)) for n in ("launcher", "world", "agent-1", "agent-2", "agent-3")]
         return [e for tail in self.tails for e in tail.poll()]
 
     def fault(self, *args: str, what: str = "") -> dict[str, Any]:
@@ -329,7 +323,7 @@ class Run:
 
 def _load(info: dict[str, Any]) -> Run:
     path = Path(info["path"])
-    sent = [dict(r) for r in worldlog.sent_records(iter_jsonl(path / "logs" / "world.jsonl"), "phi")]
+    sent = [dict(r) for r in worldlog.sent_records(iter_jsonl(runlogs.log(path, "world")), "phi")]
     return Run(load_run(path), sent, info["exit"], info["replies"], info["windows"])
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import psutil
 import pytest
+import runlogs
 from harness import ManagedProcess, ProcessSpawner, wait_for
 
 from swarm import worldlog
@@ -27,12 +28,12 @@ LOOPBACK = {"127.0.0.1", "::1"}
 
 
 def records(log: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in runlogs.text(log).splitlines() if line.strip()]
 
 
 def ticking(run: Path) -> bool:
-    log = run / "logs" / "agent-1.jsonl"
-    return log.exists() and log.read_text().count('"kind":"tick"') >= 5
+    log = runlogs.log(run, "agent-1")
+    return log.exists() and runlogs.text(log).count('"kind":"tick"') >= 5
 
 
 def pids_of(run: Path, launcher: ManagedProcess) -> set[int]:
@@ -60,7 +61,7 @@ def test_two_runs_at_once_never_exchange_a_message(processes: ProcessSpawner, tm
     assert b.wait(60) == 0, b.output()
 
     for run_dir, ids in ((a_dir, {1, 2, 3}), (b_dir, {1, 2, 3, 4})):
-        world = worldlog.per_copy(records(run_dir / "logs" / "world.jsonl"))
+        world = worldlog.per_copy(records(runlogs.log(run_dir, "world")))
         sent = {(r["src"], r["seq"], r["t_sent"]) for r in worldlog.sent_records(world)}
         delivered = {
             (r["src"], r["dst"], r["seq"])
@@ -71,7 +72,7 @@ def test_two_runs_at_once_never_exchange_a_message(processes: ProcessSpawner, tm
         assert {src for src, _, _ in sent} == ids
         assert {dst for _, dst, _ in delivered} == ids
         for i in ids:
-            rx = [tuple(m) for r in records(run_dir / "logs" / f"agent-{i}.jsonl") if r.get("kind") == "tick"
+            rx = [tuple(m) for r in records(runlogs.log(run_dir, f"agent-{i}")) if r.get("kind") == "tick"
                   for m in r["rx"]]
             assert {int(src) for src, *_ in rx} == ids - {i}, (run_dir.name, i)  # heard every peer, no stranger
             for src, seq, t_sent, _ in rx:
@@ -81,8 +82,8 @@ def test_two_runs_at_once_never_exchange_a_message(processes: ProcessSpawner, tm
                 assert (int(src), i, int(seq)) in delivered, (run_dir.name, i, src, seq)
 
     # The two runs' agent 1 did talk at the same sequence numbers: the stamps, not the ids, tell them apart.
-    a_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(a_dir / "logs" / "world.jsonl"))}
-    b_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(b_dir / "logs" / "world.jsonl"))}
+    a_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(runlogs.log(a_dir, "world")))}
+    b_sent = {(r["src"], r["seq"]): r["t_sent"] for r in worldlog.sent_records(records(runlogs.log(b_dir, "world")))}
     common = set(a_sent) & set(b_sent)
     assert common
     assert sum(a_sent[k] == b_sent[k] for k in common) < len(common) / 2

@@ -19,6 +19,7 @@ from typing import Any
 
 import psutil
 import pytest
+import runlogs
 from harness import ManagedProcess, ProcessSpawner, wait_for
 
 from swarm.data import load_run
@@ -48,7 +49,7 @@ def ticks(log: Path) -> list[dict[str, Any]]:
     if not log.exists():
         return []
     out = []
-    for line in log.read_text().splitlines():
+    for line in runlogs.text(log).splitlines():
         try:
             record = json.loads(line)
         except json.JSONDecodeError:
@@ -59,7 +60,7 @@ def ticks(log: Path) -> list[dict[str, Any]]:
 
 
 def events(log: Path, name: str) -> list[dict[str, Any]]:
-    records = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    records = [json.loads(line) for line in runlogs.text(log).splitlines() if line.strip()]
     return [r for r in records if r.get("kind") == "event" and r.get("event") == name]
 
 
@@ -74,7 +75,7 @@ def alive(entry: dict[str, Any]) -> bool:
 
 
 def wait_until_ticking(run: Path, launcher: ManagedProcess, agent: int = 1, n: int = 5) -> None:
-    wait_for(lambda: len(ticks(run / "logs" / f"agent-{agent}.jsonl")) >= n, 30, what=f"agent-{agent} ticking",
+    wait_for(lambda: len(ticks(runlogs.log(run, f"agent-{agent}"))) >= n, 30, what=f"agent-{agent} ticking",
              watch=[launcher])
 
 
@@ -112,7 +113,7 @@ def test_a_normal_run_exits_0_and_records_every_process(processes: ProcessSpawne
         assert (p["exit_code"], p["status"], p["died_early"]) == (0, "exit 0", False), name
     assert [p["id"] for p in m["processes"][2:]] == [1, 2, 3]
     for i in (1, 2, 3):
-        assert ticks(out / "logs" / f"agent-{i}.jsonl")[-1]["t"] >= 1.5 - DT
+        assert ticks(runlogs.log(out, f"agent-{i}"))[-1]["t"] >= 1.5 - DT
     assert not [p["name"] for p in m["processes"] if alive(p)]
 
 
@@ -155,13 +156,13 @@ def test_an_agent_killed_mid_run_is_reported_and_the_others_carry_on(
     procs = {p["name"]: p for p in m["processes"]}
     assert procs["agent-2"]["died_early"] is True
     assert procs["agent-2"]["status"] == "killed by SIGKILL"
-    assert [e["name"] for e in events(out / "logs" / "launcher.jsonl", "died")] == ["agent-2"]
-    last_victim_tick = ticks(out / "logs" / "agent-2.jsonl")[-1]["t"]
+    assert [e["name"] for e in events(runlogs.log(out, "launcher"), "died")] == ["agent-2"]
+    last_victim_tick = ticks(runlogs.log(out, "agent-2"))[-1]["t"]
     assert last_victim_tick < duration - 1.0
     for name in ("world", "target", "agent-1", "agent-3"):
         assert (procs[name]["status"], procs[name]["died_early"]) == ("exit 0", False), name
     for i in (1, 3):
-        assert ticks(out / "logs" / f"agent-{i}.jsonl")[-1]["t"] >= duration - DT
+        assert ticks(runlogs.log(out, f"agent-{i}"))[-1]["t"] >= duration - DT
     assert not [p["name"] for p in m["processes"] if alive(p)]
 
 
@@ -204,7 +205,7 @@ def test_children_exit_by_themselves_when_the_launcher_is_killed(
     launcher.wait(10)
     wait_for(lambda: not any(alive(c) for c in children), 5, what="the children to exit on their own")
     for name in NAMES:
-        stops = events(out / "logs" / f"{name}.jsonl", "stop")
+        stops = events(runlogs.log(out, name), "stop")
         assert [s["reason"] for s in stops] == ["the launcher is gone"], name
 
 
@@ -214,11 +215,11 @@ def test_agents_live_on_when_the_world_dies(processes: ProcessSpawner, tmp_path:
     out = tmp_path / "run"
     launcher = start(processes, out, "--set", "time.duration=3")
     wait_until_ticking(out, launcher)
-    before = {i: len(ticks(out / "logs" / f"agent-{i}.jsonl")) for i in (1, 2, 3)}
+    before = {i: len(ticks(runlogs.log(out, f"agent-{i}"))) for i in (1, 2, 3)}
     os.kill(processes_of(out)["world"]["pid"], signal.SIGKILL)
     assert launcher.wait(60) == 1  # a child died during the run
     for i in (1, 2, 3):
-        log = out / "logs" / f"agent-{i}.jsonl"
+        log = runlogs.log(out, f"agent-{i}")
         assert len(ticks(log)) > before[i] + 10, f"agent-{i} stopped ticking"
         assert [s["reason"] for s in events(log, "stop")] == ["duration reached"], f"agent-{i}"
     assert "world killed by SIGKILL during the run" in launcher.stderr()

@@ -21,10 +21,11 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+import runlogs
 from harness import ProcessSpawner, wait_for
 
 from swarm import messages as M
-from swarm import worldlog
+from swarm import logfile, worldlog
 from swarm.analysis.report import analyze
 from swarm.cli import main
 from swarm.transport import Keys, TransportOptions, open_session
@@ -113,7 +114,7 @@ def control_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
 
 
 def records(log: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return [json.loads(line) for line in runlogs.text(log).splitlines() if line.strip()]
 
 
 def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
@@ -130,8 +131,8 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
     manifest_path = out / "manifest.json"
 
     def ticking() -> bool:
-        log = out / "logs" / "agent-1.jsonl"
-        return log.exists() and log.read_text().count('"kind":"tick"') >= 10
+        log = runlogs.log(out, "agent-1")
+        return log.exists() and runlogs.text(log).count('"kind":"tick"') >= 10
 
     wait_for(ticking, 30, what="agent-1 ticking", watch=[launcher])
     manifest = json.loads(manifest_path.read_text())
@@ -149,7 +150,7 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
     logs = out / "logs"
     expected = {"world": to_world + to_all, **{f"agent-{j}": to_agent[j] + to_all for j in (1, 2, 3)}}
     for name, sent in expected.items():
-        recs = records(logs / f"{name}.jsonl")
+        recs = records(logfile.find(logs, name))
         malformed = [r for r in recs if r.get("event") == "malformed"]
         # Every bad payload was refused with a reason naming the problem; per key in send order
         # (Zenoh keeps the order on one key, not across keys).
@@ -166,10 +167,10 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
         assert sum(stop["malformed"].values()) == len(sent)
 
     # The target heard only the control key's garbage; nobody stopped early or crashed.
-    target_stop = [r for r in records(logs / "target.jsonl") if r.get("event") == "stop"]
+    target_stop = [r for r in records(logfile.find(logs, "target")) if r.get("event") == "stop"]
     assert sum(target_stop[0]["malformed"].values()) == len(to_all)
     for j in (1, 2, 3):
-        ticks = [r for r in records(logs / f"agent-{j}.jsonl") if r.get("kind") == "tick"]
+        ticks = [r for r in records(logfile.find(logs, f"agent-{j}")) if r.get("kind") == "tick"]
         assert ticks[-1]["t"] >= DURATION - DT
         assert ticks[-1]["target_age"] < 0.1  # good target states still arrive after the injection
         assert all(math.isfinite(x) for t in ticks for x in t["p"])
@@ -180,7 +181,7 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
     assert {p: c["total"] for p, c in final["refused"]["by_process"].items() if p in sent_to} == sent_to
     assert final["refused"]["exact"] is True
     # None of the bad phi messages reached the relay: everything the world relayed is a real agent's.
-    world = records(logs / "world.jsonl")
+    world = records(logfile.find(logs, "world"))
     sent_by_world = worldlog.sent_records(world, "phi")
     assert sent_by_world and all(r["t_sent"] != 0.5 or r["seq"] != 1 for r in sent_by_world)
     # and the world's own log follows its format throughout
@@ -188,7 +189,7 @@ def test_malformed_messages_are_counted_and_logged_and_the_run_carries_on(
 
     # swarm check (which still balances: a refusal is no fault of the run) and swarm analyze show the stop
     # events' counts, per process and per reason, most frequent first.
-    counts = {name: next(r for r in records(logs / f"{name}.jsonl") if r.get("event") == "stop")["malformed"]
+    counts = {name: next(r for r in records(logfile.find(logs, name)) if r.get("event") == "stop")["malformed"]
               for name in ("world", "target", "agent-1", "agent-2", "agent-3")}
     total = sum(n for c in counts.values() for n in c.values())
     assert total == len(to_world) + sum(map(len, to_agent.values())) + 5 * len(to_all)

@@ -17,8 +17,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import runlogs
 from harness import ProcessSpawner, wait_for
 from netns import Hosts, unavailable
+
+from swarm import logfile
 
 WHY_NOT = unavailable()
 pytestmark = pytest.mark.skipif(WHY_NOT is not None, reason=f"no network namespaces: {WHY_NOT}")
@@ -42,7 +45,7 @@ except TransportError as exc:
 
 def records(path: Path) -> list[dict[str, Any]]:
     """The log's records so far; a last line still being written is left for the next look."""
-    lines = path.read_text().splitlines() if path.exists() else []
+    lines = runlogs.text(path).splitlines() if path.exists() else []
     out = []
     for k, line in enumerate(lines):
         try:
@@ -87,7 +90,7 @@ def test_a_run_across_namespaces_survives_a_cut_cable_and_refuses_a_stranger(
         said = stranger.stdout.strip().splitlines()[-1]  # (after Zenoh's own log of the refusal)
         assert said.startswith("refused:") and "without a login" in said, stranger
 
-        agent1 = run / "logs" / "agent-1.jsonl"
+        agent1 = runlogs.log(run, "agent-1")
         wait_for(lambda: any(t["t"] >= CUT_AT for t in ticks_of(agent1)), 60, what="agent 1 at the cut",
                  watch=[launcher, *started])
         hosts.cut("agent-1", down=True)
@@ -103,9 +106,9 @@ def test_a_run_across_namespaces_survives_a_cut_cable_and_refuses_a_stranger(
     assert manifest["access"] == "per-identity logins and access control"
     logs = run / "logs"
     for i in range(1, N + 1):
-        assert ticks_of(logs / f"agent-{i}.jsonl")[-1]["t"] >= DURATION - 0.05, i
+        assert ticks_of(logfile.find(logs, f"agent-{i}"))[-1]["t"] >= DURATION - 0.05, i
     # The cut was real: agent 2 heard nothing from agent 1 for about its length, and then heard it again.
-    heard = [rx[3] for t in ticks_of(logs / "agent-2.jsonl") for rx in t["rx"] if rx[0] == 1]
+    heard = [rx[3] for t in ticks_of(logfile.find(logs, "agent-2")) for rx in t["rx"] if rx[0] == 1]
     gaps = [b - a for a, b in zip(heard, heard[1:])]
     assert max(gaps) >= 0.8 * CUT_FOR and heard[-1] >= DURATION - 0.5, (max(gaps), heard[-1])
     check = subprocess.run([sys.executable, "-m", "swarm", "check", str(run)], capture_output=True, text=True)

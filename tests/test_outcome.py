@@ -3,13 +3,14 @@ written here line by line as the processes write them."""
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from swarm import outcome
+from swarm import logfile, outcome
 
 NAMES = ["world", "target", "agent-1", "agent-2"]
 
@@ -56,8 +57,11 @@ def test_an_agent_killed_by_a_fault_needs_no_stop_event(tmp_path: Path) -> None:
     assert outcome.problems(write(tmp_path / "logs", content), NAMES, killed=["agent-2"]) == []
 
 
-def test_count_finds_a_needle_split_between_chunks_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(outcome, "CHUNK", 7)
-    path = tmp_path / "f"
-    path.write_bytes(b'xx"kind":"tick"' * 5 + b"tail")
+@pytest.mark.parametrize("name", ["f.jsonl", "f.jsonl.gz"])
+def test_count_finds_a_needle_split_between_chunks_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    path = tmp_path / name
+    text = b'xx"kind":"tick"' * 5 + b"tail"
+    path.write_bytes(gzip.compress(text) if name.endswith(".gz") else text)
+    chunks = logfile.chunks
+    monkeypatch.setattr(logfile, "chunks", lambda p: chunks(p, size=7))
     assert outcome.count(path, b'"kind":"tick"') == 5

@@ -12,6 +12,7 @@ import sys
 
 import numpy as np
 import pytest
+import runlogs
 from harness import spawn
 
 from swarm import scenario, sim
@@ -84,7 +85,7 @@ def test_emulated_agents_tick_at_their_own_phase(tmp_path) -> None:
     sc = scenario.load(out / "scenario.toml")
     assert sc.phase_offsets.any()
     for i in range(1, sc.n + 1):
-        ticks = [r for r in iter_jsonl(out / "logs" / f"agent-{i}.jsonl") if r["kind"] == "tick"]
+        ticks = [r for r in iter_jsonl(runlogs.log(out, f"agent-{i}")) if r["kind"] == "tick"]
         assert len(ticks) > 30
         due = np.array([r["t"] - r["late"] for r in ticks])  # when each tick was scheduled
         k = np.array([r["k"] for r in ticks])

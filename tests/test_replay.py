@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import runlogs
 from test_emulator_e2e import emulate
 
 from agent.controller import AgentCore
@@ -308,7 +309,7 @@ def test_a_recorded_run_is_reproduced(request: pytest.FixtureRequest, capsys: py
     assert result.ticks > 150 and result.max_du <= 1e-9 and result.max_dp <= 1e-9
     assert all("agent 3's tick" in u.reason for u in result.unverified)  # only the killed agent's last ticks
     if run == "faulty":
-        events = {r.get("event") for i in (2, 3) for r in read(path / "logs" / f"agent-{i}.jsonl")}
+        events = {r.get("event") for i in (2, 3) for r in read(runlogs.log(path, f"agent-{i}"))}
         assert {"resume", "fault_applied", "fault_cleared"} <= events
 
 
@@ -316,22 +317,22 @@ def test_a_recorded_run_is_reproduced(request: pytest.FixtureRequest, capsys: py
 
 
 def read(path: Path) -> Records:
-    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines()]
+    return [json.loads(line) for line in runlogs.text(path).splitlines()]
 
 
 def tampered(run: Path, dest: Path, log: str, change: Callable[[int, dict[str, Any]], dict[str, Any] | None]) -> Path:
-    """A copy of ``run`` whose ``logs/<log>.jsonl`` is rewritten record by record:
+    """A copy of ``run`` whose ``logs/<log>.jsonl.gz`` is rewritten record by record:
     ``change(line, record)`` returns the record to write (changed or not), or None to drop it."""
     shutil.copytree(run, dest, ignore=shutil.ignore_patterns("*.out"))
-    path = dest / "logs" / f"{log}.jsonl"
+    path = runlogs.log(dest, log)
     kept = [change(n, r) for n, r in enumerate(read(path), 1)]
-    path.write_text("".join(json.dumps(r) + "\n" for r in kept if r is not None), encoding="utf-8")
+    runlogs.rewrite(path, "".join(json.dumps(r) + "\n" for r in kept if r is not None))
     return dest
 
 
 def middle_tick(run: Path, agent: int) -> tuple[int, dict[str, Any]]:
     """(line, record) of a tick of ``agent`` in the middle of its log, with neighbours."""
-    recs = read(run / "logs" / f"agent-{agent}.jsonl")
+    recs = read(runlogs.log(run, f"agent-{agent}"))
     n = tick_index(recs)
     return n + 1, recs[n]
 
@@ -341,8 +342,8 @@ def used_tick(run: Path, sender: int, users: tuple[int, ...]) -> tuple[int, dict
     took in and used: the first of their ticks to receive the copy got no newer one from ``sender`` with
     it, and counted ``sender`` a neighbour. (On a loaded host two copies can come within one tick, and
     then the older is never used.)"""
-    recs = read(run / "logs" / f"agent-{sender}.jsonl")
-    others = [[r for r in read(run / "logs" / f"agent-{i}.jsonl") if r["kind"] == "tick"] for i in users]
+    recs = read(runlogs.log(run, f"agent-{sender}"))
+    others = [[r for r in read(runlogs.log(run, f"agent-{i}")) if r["kind"] == "tick"] for i in users]
     for n in range(tick_index(recs), len(recs)):
         if recs[n]["kind"] == "tick" and all(_used(ticks, sender, recs[n]["k"]) for ticks in others):
             return n + 1, recs[n]
@@ -363,7 +364,7 @@ def test_a_changed_u_is_named(plain: Path, tmp_path: Path, capsys: pytest.Captur
     code, out, _ = swarm_replay(run, capsys)
     assert code == 1
     assert out.startswith(f"diverged: agent 2, tick k={rec['k']}, t={rec['t']!r} s, field 'u': recorded {u!r}, replayed ")
-    assert out.splitlines()[0].endswith(f"({run}/logs/agent-2.jsonl:{line})")
+    assert out.splitlines()[0].endswith(f"({run}/logs/agent-2.jsonl.gz:{line})")
     (d,) = replay_run(run).divergences
     assert np.allclose(d.replayed, rec["u"], rtol=0, atol=1e-9) and d.recorded == u
 
@@ -376,7 +377,7 @@ def test_a_changed_phi_is_found_where_it_was_used(plain: Path, tmp_path: Path) -
     seq = rec["k"]
     first = []
     for i in (1, 3):
-        recs = read(plain / "logs" / f"agent-{i}.jsonl")
+        recs = read(runlogs.log(plain, f"agent-{i}"))
         took = next(r for r in recs if r["kind"] == "tick" and any(c[:2] == [2, seq] for c in r["rx"]))
         assert 2 in took["nbrs"]  # (used_tick chose a copy the newest heard, and fresh)
         first.append((took["t"], i, took["k"]))
@@ -396,7 +397,7 @@ def test_a_missing_field_is_bad_input(plain: Path, tmp_path: Path, capsys: pytes
                    lambda n, r: {x: v for x, v in r.items() if x != field} if n == line else r)
     code, out, err = swarm_replay(run, capsys)
     assert (code, out) == (2, "")
-    assert err == f"swarm replay: error: {run}/logs/agent-2.jsonl:{line}: tick record (k={rec['k']}) has no field {field!r}\n"
+    assert err == f"swarm replay: error: {run}/logs/agent-2.jsonl.gz:{line}: tick record (k={rec['k']}) has no field {field!r}\n"
 
 
 @pytest.mark.e2e
@@ -406,19 +407,19 @@ def test_a_missing_record_is_bad_input(plain: Path, tmp_path: Path, capsys: pyte
     seq = rec["target_seq"]
     run = tampered(plain, tmp_path / "no-state", "target", lambda n, r: None if r.get("seq") == seq else r)
     code, _, err = swarm_replay(run, capsys)
-    assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl:")
+    assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl.gz:")
     assert f"target state seq {seq}, which the target's log does not have" in err
     # A tick of agent 2 whose phi the others used.
     _, rec = used_tick(plain, 2, (1, 3))
     run = tampered(plain, tmp_path / "no-tick", "agent-2", lambda n, r: None if r.get("k") == rec["k"] else r)
     code, _, err = swarm_replay(run, capsys)
-    assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl:")
-    assert f"used agent 2's tick {rec['k']}, which {run}/logs/agent-2.jsonl does not have" in err
+    assert code == 2 and err.startswith(f"swarm replay: error: {run}/logs/agent-1.jsonl.gz:")
+    assert f"used agent 2's tick {rec['k']}, which {run}/logs/agent-2.jsonl.gz does not have" in err
     # A line that is not a record at all.
     run = tampered(plain, tmp_path / "torn", "agent-2", lambda n, r: r)
-    path = run / "logs" / "agent-2.jsonl"
-    lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
-    path.write_text("".join(lines[:5]) + '{"kind": "tick", "t": \n' + "".join(lines[5:]), encoding="utf-8")
+    path = runlogs.log(run, "agent-2")
+    lines = runlogs.text(path).splitlines(keepends=True)
+    runlogs.rewrite(path, "".join(lines[:5]) + '{"kind": "tick", "t": \n' + "".join(lines[5:]))
     code, _, err = swarm_replay(run, capsys)
     assert code == 2 and err.startswith(f"swarm replay: error: {path}:6: not a JSON record")
 

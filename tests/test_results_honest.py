@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import runlogs
 from harness import ProcessSpawner, wait_for
 
 from swarm import cli, rundir
@@ -49,11 +50,11 @@ def copy_of(run: Path, tmp_path: Path, name: str = "copy") -> Path:
 
 
 def read_log(path: Path) -> list[dict[str, Any]]:
-    return [json.loads(line) for line in path.read_text().splitlines()]
+    return [json.loads(line) for line in runlogs.text(path).splitlines()]
 
 
 def write_log(path: Path, records: list[dict[str, Any]]) -> None:
-    path.write_text("".join(json.dumps(r) + "\n" for r in records))
+    runlogs.rewrite(path, "".join(json.dumps(r) + "\n" for r in records))
 
 
 def drop_field(log: Path, select: Callable[[dict[str, Any]], bool], name: str) -> int:
@@ -94,10 +95,9 @@ def test_an_appended_record_missing_its_fields_is_named_by_file_line_and_field(
     """The issue's example, ``{"kind":"tick","t":1.0}`` appended to an agent's log: every reader
     names the file, the line and the first field it lacks, exit status 2 (bad input)."""
     run = copy_of(real_run, tmp_path)
-    log = run / "logs" / "agent-1.jsonl"
-    line = len(log.read_text().splitlines()) + 1
-    with log.open("a") as f:
-        f.write('{"kind":"tick","t":1.0}\n')
+    log = runlogs.log(run, "agent-1")
+    line = len(runlogs.text(log).splitlines()) + 1
+    runlogs.append(log, '{"kind":"tick","t":1.0}\n')
     assert cli.main(reader(command, run, tmp_path)) == 2
     assert one_error_line(capsys, command) == f"{log}:{line}: tick record has no field 'k'"
 
@@ -120,12 +120,12 @@ def _sent_phi(r: dict[str, Any]) -> bool:
 
 # Fields whose absence raised a KeyError in swarm check (or analyze) before.
 @pytest.mark.parametrize(("log_name", "select", "name", "says"), [
-    ("agent-2.jsonl", _tick, "k", "tick record has no field 'k'"),
-    ("agent-2.jsonl", _tick, "rx", "tick record (k={k}) has no field 'rx'"),
-    ("agent-2.jsonl", _tick, "p", "tick record (k={k}) has no field 'p'"),
-    ("target.jsonl", _state, "seq", "state record has no field 'seq'"),
-    ("world.jsonl", _stop, "t", "event record has no field 't'"),
-    ("world.jsonl", _sent_phi, "kind", "record has no field 'kind'"),
+    ("agent-2", _tick, "k", "tick record has no field 'k'"),
+    ("agent-2", _tick, "rx", "tick record (k={k}) has no field 'rx'"),
+    ("agent-2", _tick, "p", "tick record (k={k}) has no field 'p'"),
+    ("target", _state, "seq", "state record has no field 'seq'"),
+    ("world", _stop, "t", "event record has no field 't'"),
+    ("world", _sent_phi, "kind", "record has no field 'kind'"),
 ])
 def test_swarm_check_names_the_field_a_record_lacks(
     real_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], log_name: str,
@@ -133,7 +133,7 @@ def test_swarm_check_names_the_field_a_record_lacks(
 ) -> None:
     """A field dropped in place from a record in the middle of a log: one line with file, line and field."""
     run = copy_of(real_run, tmp_path)
-    log = run / "logs" / log_name
+    log = runlogs.log(run, log_name)
     line = drop_field(log, select, name)
     k = read_log(log)[line - 1].get("k")
     assert cli.main(["check", str(run)]) == 2
@@ -146,10 +146,9 @@ def test_a_delivery_recorded_per_copy_without_its_time_is_named(
     """World logs written per copy (before the columnar format) are read as they are: a delivered
     copy without ``t_delivered`` raised a KeyError in swarm check."""
     run = copy_of(real_run, tmp_path)
-    log = run / "logs" / "world.jsonl"
-    line = len(log.read_text().splitlines()) + 1
-    with log.open("a") as f:
-        f.write('{"kind":"msg","type":"phi","src":1,"dst":2,"seq":5,"t_sent":0.1,"outcome":"delivered"}\n')
+    log = runlogs.log(run, "world")
+    line = len(runlogs.text(log).splitlines()) + 1
+    runlogs.append(log, '{"kind":"msg","type":"phi","src":1,"dst":2,"seq":5,"t_sent":0.1,"outcome":"delivered"}\n')
     assert cli.main(["check", str(run)]) == 2
     assert one_error_line(capsys, "check") == f"{log}:{line}: msg record has no field 't_delivered'"
 
@@ -160,7 +159,7 @@ def test_a_tick_index_that_is_no_integer_is_named(
 ) -> None:
     """``"k": null`` (a non-finite number written by orjson reads back as null): named, not a TypeError."""
     run = copy_of(real_run, tmp_path)
-    log = run / "logs" / "agent-3.jsonl"
+    log = runlogs.log(run, "agent-3")
     records = read_log(log)
     n = [i for i, r in enumerate(records) if _tick(r)][5]
     records[n]["k"] = None
@@ -174,16 +173,16 @@ def test_a_tick_index_that_is_no_integer_is_named(
 
 
 @pytest.mark.parametrize("command", ["check", "analyze", "export"])
-@pytest.mark.parametrize("log_name", ["world.jsonl", "target.jsonl", "agent-2.jsonl"])
+@pytest.mark.parametrize("log_name", ["world", "target", "agent-2"])
 def test_a_missing_log_is_named_not_read_as_a_process_that_did_nothing(
     real_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], command: str, log_name: str
 ) -> None:
     """A deleted world.jsonl read as "world heard 0" (check) and gave metrics without a network
     (analyze, export); a deleted target.jsonl gave errors against no target."""
     run = copy_of(real_run, tmp_path)
-    (run / "logs" / log_name).unlink()
+    runlogs.log(run, log_name).unlink()
     assert cli.main(reader(command, run, tmp_path)) == 2
-    assert one_error_line(capsys, command) == f"{run}/logs/{log_name} is missing: the run cannot be read without it"
+    assert one_error_line(capsys, command) == f"{run}/logs/{log_name}.jsonl.gz is missing: the run cannot be read without it"
 
 
 # -- a killed target -----------------------------------------------------------------------------------
@@ -198,7 +197,7 @@ def test_states_a_killed_target_published_but_never_logged_are_classified(
     assert cli.main(["check", str(real_run)]) == 0, capsys.readouterr().out
     capsys.readouterr()
     run = copy_of(real_run, tmp_path)
-    log = run / "logs" / "target.jsonl"
+    log = runlogs.log(run, "target")
     records = read_log(log)
     cut = [n for n, r in enumerate(records) if _state(r)][-5]  # five states published, never logged
     write_log(log, records[:cut])
@@ -227,14 +226,14 @@ def test_a_target_killed_during_a_run_is_classified_like_a_killed_agent(
                      name="swarm run")
 
     def seqs(log: str, pattern: str) -> list[int]:
-        return [int(x) for x in re.findall(pattern, (out / "logs" / log).read_text())]
+        return [int(x) for x in re.findall(pattern, runlogs.text(runlogs.log(out, log)))]
 
     def target_pid_when_ahead() -> int | None:
         """The target's pid once it has logged 30 states and the world heard one it has not logged."""
         try:
             manifest = json.loads((out / "manifest.json").read_text())
-            logged = seqs("target.jsonl", r'"kind":"state".*"seq":(\d+)')
-            heard = seqs("world.jsonl", r'"kind":"sent","type":"target","src":"target","seq":(\d+)')
+            logged = seqs("target", r'"kind":"state".*"seq":(\d+)')
+            heard = seqs("world", r'"kind":"sent","type":"target","src":"target","seq":(\d+)')
         except (OSError, ValueError):
             return None
         pids = [p["pid"] for p in manifest.get("processes", []) if p.get("role") == "target"]
@@ -263,9 +262,9 @@ def test_swarm_check_fails_a_run_in_which_no_agent_ticked(
     """Agents that never ticked (e.g. waiting for a start that never came) sent nothing, so every
     account balances trivially: that emptiness is no success."""
     run = copy_of(real_run, tmp_path)
-    for log in (run / "logs").glob("agent-*.jsonl"):
+    for log in (run / "logs").glob("agent-*.jsonl.gz"):
         write_log(log, [r for r in read_log(log) if r["kind"] not in ("tick", "drain")])
-    world = run / "logs" / "world.jsonl"
+    world = runlogs.log(run, "world")
     write_log(world, [r for r in read_log(world) if r.get("type") != "phi"])
     assert cli.main(["check", str(run)]) == 1
     out = capsys.readouterr().out
@@ -322,8 +321,7 @@ def test_a_run_whose_launcher_was_killed_is_marked_crashed_by_the_next_command(
     out = tmp_path / "run"
     launcher = processes([sys.executable, "-m", "swarm", "run", "quick", "--out", str(out), "--quiet",
                           "--set", "time.duration=30", "--set", "time.scale=1"], name="swarm-run")
-    wait_for(lambda: (out / "logs" / "agent-1.jsonl").exists()
-             and '"kind":"tick"' in (out / "logs" / "agent-1.jsonl").read_text(), 30, what="ticking",
+    wait_for(lambda: '"kind":"tick"' in runlogs.text(runlogs.log(out, "agent-1")), 30, what="ticking",
              watch=[launcher])
     launcher.send_signal(signal.SIGKILL)
     launcher.wait(10)
@@ -373,7 +371,7 @@ def test_a_process_that_cannot_write_its_log_stops_and_says_why(tmp_path: Path) 
     if not Path("/dev/full").exists():
         pytest.skip("no /dev/full")
     run = rundir.create(load("quick"), kind="emulation", mode="test", out=tmp_path / "run")
-    (run.logs / "world.jsonl").symlink_to("/dev/full")  # every write: ENOSPC
+    run.role_log("world").symlink_to("/dev/full")  # every write: ENOSPC
     node = Node("world", "world", run.path, TransportOptions())
     for k in range(5):
         node.write({"kind": "event", "t": 0.0, "k": k})

@@ -7,6 +7,7 @@ from html.parser import HTMLParser
 from pathlib import Path
 
 import pytest
+import runlogs
 
 from swarm import cli
 
@@ -54,14 +55,14 @@ def test_check_finds_a_phantom_message(twin_run: Path, tmp_path: Path, capsys: p
 
     copy = tmp_path / "tampered"
     shutil.copytree(twin_run, copy, ignore=shutil.ignore_patterns("twin", "compare"))
-    log = copy / "logs" / "agent-1.jsonl"
-    lines = log.read_text().splitlines()
+    log = runlogs.log(copy, "agent-1")
+    lines = runlogs.text(log).splitlines()
     for n, line in enumerate(lines):
         record = json.loads(line)
         if record.get("kind") == "tick" and record["k"] > 10:
             record["rx"].append([2, 999999, record["t"] - 0.01, record["t"]])
             lines[n] = json.dumps(record)
             break
-    log.write_text("\n".join(lines) + "\n")
+    runlogs.rewrite(log, "\n".join(lines) + "\n")
     assert cli.main(["check", str(copy)]) == 1
     assert "phantom" in capsys.readouterr().out

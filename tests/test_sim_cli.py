@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import runlogs
 
 from swarm import cli, scenario
 from swarm.data import load_run
@@ -57,8 +58,8 @@ def test_sim_writes_a_run_directory(quick_run: Path) -> None:
     assert written.raw == scenario.load("quick", ["time.duration=1.5", "law.k3=1.5"]).raw
     assert written["law.k3"] == 1.5
     logs = sorted(p.name for p in (quick_run / "logs").iterdir())
-    assert logs == ["agent-1.jsonl", "agent-2.jsonl", "agent-3.jsonl", "target.jsonl"]
-    first = json.loads((quick_run / "logs" / "agent-1.jsonl").read_text().splitlines()[0])
+    assert logs == ["agent-1.jsonl.gz", "agent-2.jsonl.gz", "agent-3.jsonl.gz", "target.jsonl.gz"]
+    first = json.loads(runlogs.text(runlogs.log(quick_run, "agent-1")).splitlines()[0])
     assert first["kind"] == "tick" and first["t"] == 0.0 and first["p"] == [-1.0, 2.0, 0.0]
 
 
@@ -224,9 +225,8 @@ def test_a_log_record_missing_a_field_is_named_not_a_traceback(
 ) -> None:
     out = tmp_path / "run"
     assert cli.main(["sim", "quick", "--set", "time.duration=1.5", "--out", str(out), "--quiet"]) == 0
-    with (out / "logs" / "agent-2.jsonl").open("a") as f:
-        f.write(bad + "\n")
+    runlogs.append(runlogs.log(out, "agent-2"), bad + "\n")
     capsys.readouterr()
     for command in (["analyze", str(out)], ["export", "--csv", str(tmp_path / "csv"), str(out)]):
         assert cli.main(command) == 2
-        assert capsys.readouterr().err == f"swarm {command[0]}: error: {out}/logs/agent-2.jsonl{says}\n"
+        assert capsys.readouterr().err == f"swarm {command[0]}: error: {out}/logs/agent-2.jsonl.gz{says}\n"

@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import runlogs
 from harness import spawn, wait_for
 from test_emulator_e2e import emulate, simulate_sampled
 
@@ -44,7 +45,7 @@ SCENARIOS = Path(__file__).parent / "scenarios"
 
 
 def ticks(run: Path, i: int) -> list[dict]:
-    return [r for r in iter_jsonl(run / "logs" / f"agent-{i}.jsonl") if r.get("kind") == "tick"]
+    return [r for r in iter_jsonl(runlogs.log(run, f"agent-{i}")) if r.get("kind") == "tick"]
 
 
 def swarm_run(out: Path, scenario: str, *sets: str, busy: int = 0, log_dir: Path) -> None:
@@ -136,7 +137,7 @@ def test_every_fault_kind_in_virtual_time_comes_at_its_time_and_repeats(tmp_path
     assert report.ok, format_report(report)
     assert cli.main(["replay", str(first)]) == 0  # and every tick re-executes through the law
 
-    events = [r for f in (first / "logs").glob("*.jsonl") for r in iter_jsonl(f) if r.get("kind") == "event"]
+    events = [r for f in (first / "logs").glob("*.jsonl.gz") for r in iter_jsonl(f) if r.get("kind") == "event"]
     applied = {r["fault"]["kind"]: r["t"] for r in events if r["event"] == "fault_applied"}
     assert applied == {"kill": 2.0, "restart": 3.0, "pause": 4.0, "slow": 5.0, "skew": 6.0, "disturb": 6.5,
                        "loss": 7.0}
@@ -181,8 +182,8 @@ def test_an_agent_killed_mid_run_is_dropped_and_the_run_goes_on(tmp_path: Path) 
     args = [sys.executable, "-m", "swarm", "run", "paper-case1", "--quiet", "--out", str(out),
             "--set", "time.clock=virtual", "--set", "time.duration=120"]
     with spawn(args, name="run", log_dir=tmp_path) as proc:
-        log = out / "logs" / "agent-2.jsonl"
-        wait_for(lambda: log.exists() and log.stat().st_size > 50_000, 60, what="agent 2 ticking", watch=[proc])
+        log = runlogs.log(out, "agent-2")
+        wait_for(lambda: runlogs.text(log).count('"kind":"tick"') > 50, 60, what="agent 2 ticking", watch=[proc])
         fault = subprocess.run([sys.executable, "-m", "swarm", "fault", str(out), "kill", "2"],
                                capture_output=True, text=True, timeout=30)
         assert fault.returncode == 0, fault.stderr

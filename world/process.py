@@ -14,7 +14,7 @@ receive time, relays them, and publishes what is due, then sleeps until the
 next copy or input. So a burst of ticks costs one pass, and their copies to
 one agent, due together, go out in one put.
 
-``logs/world.jsonl`` is columnar: one ``sent`` record per message with the
+``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
 fate of each of its copies, one ``out`` record per publication, and one
 ``in_flight`` record per kind for what was still queued at the end. The format
 is defined, and expanded back into one record per copy for the accounting and

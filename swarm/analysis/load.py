@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from swarm import worldlog
+from swarm import logfile, worldlog
 from swarm.data import RunData
 from swarm.logfile import iter_jsonl
 from swarm.overload import Overload, assess
@@ -49,7 +49,7 @@ def run_overload(data: RunData) -> Overload | None:
 
 def _world_sent(data: RunData) -> list[Mapping[str, Any]]:
     """The phi messages the world heard (target states are stamped by another clock, at another rate)."""
-    path = data.path / "logs" / "world.jsonl"
+    path = logfile.find(data.path / "logs", "world")
     return worldlog.sent_records(iter_jsonl(path), "phi") if path.exists() else []
 
 

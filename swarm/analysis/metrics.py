@@ -9,7 +9,7 @@ command line, ``swarm compare`` and ``swarm sweep`` print and tabulate.
 What is measured, and from what
 -------------------------------
 The errors are the paper's objectives (21)-(23), computed from the *true*
-poses (each agent's ``p``) and the *true* target track (``logs/target.jsonl``
+poses (each agent's ``p``) and the *true* target track (``logs/target.jsonl.gz``
 interpolated at the agent's tick times, and moved on at its last velocity past
 its last record), not from what an agent believed:
 
@@ -42,7 +42,7 @@ Barrier violations
     From the tick records' ``violation`` lists: a pair (i, j) is in violation
     at a moment if either agent's latest tick listed the other.  Each entry
     into violation is one event.
-Network (emulated runs, from ``logs/world.jsonl`` read per copy)
+Network (emulated runs, from ``logs/world.jsonl.gz`` read per copy)
     Per message type (``phi`` between agents, ``target`` from the target) and
     overall, as :func:`swarm.worldlog.delivery` counts them (the definition
     ``swarm check`` prints too): copies delivered, duplicates, dropped (by
