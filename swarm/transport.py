@@ -378,6 +378,11 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
       ``tcp/127.0.0.1:0`` and a client nowhere; Zenoh's own defaults
       (``tcp/[::]:...``, all interfaces) are never used.
     - Connect endpoints are those given; a client needs at least one.
+    - Shared memory is off unless the user's file mentions ``shared_memory``.
+      Zenoh would copy every put of 3 KB or more (a dense world's batches)
+      into a 16 MiB pool that each receiving process maps: 20 MiB more RSS
+      per agent in a dense n = 30 run, and the relay's p99 there was 2-4x
+      worse with it (347-375 against 87-146 ms; ``benchmarks.emulator``).
 
     Raises :class:`TransportError` on an invalid combination.
     """
@@ -402,6 +407,9 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
         # With multicast off there is nobody to scout: Zenoh's default 500 ms
         # wait for scouted peers in zenoh.open() would only slow every start.
         cfg.insert_json5("scouting/delay", "0")
+
+    if opts.config is None or "shared_memory" not in opts.config.read_text(encoding="utf-8", errors="replace"):
+        cfg.insert_json5("transport/shared_memory/enabled", "false")
 
     if opts.connect:
         cfg.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))

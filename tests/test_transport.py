@@ -203,6 +203,7 @@ def test_config_is_isolated_by_default(mode: str) -> None:
     assert config_value(cfg, "scouting/gossip/enabled") is False
     assert config_value(cfg, "scouting/delay") == 0
     assert config_value(cfg, "connect/endpoints") == ["tcp/127.0.0.1:7447"]
+    assert config_value(cfg, "transport/shared_memory/enabled") is False
     for endpoint in listen_of(cfg):
         assert endpoint.startswith("tcp/127.0.0.1:"), endpoint
     assert bool(listen_of(cfg)) == (mode != "client")
@@ -226,11 +227,46 @@ def test_user_config_file(tmp_path: Path) -> None:
     assert config_value(cfg, "scouting/gossip/enabled") is True  # the user said so
     assert config_value(cfg, "connect/endpoints") == ["tcp/127.0.0.1:9"]
     assert listen_of(cfg) == ["tcp/127.0.0.1:0"]  # the file chose no listener
+    assert config_value(cfg, "transport/shared_memory/enabled") is False  # the file says nothing of it
     # A client may take its router from the file.
     make_config(TransportOptions(mode="client", config=path))
 
     with pytest.raises(TransportError, match="no such file"):
         make_config(TransportOptions(config=tmp_path / "missing.json5"))
+
+    path.write_text("{ transport: { shared_memory: { enabled: true } } }\n")
+    cfg = make_config(TransportOptions(mode="peer", config=path))
+    assert config_value(cfg, "transport/shared_memory/enabled") is True  # the user asked for it
+
+
+BIG_PUT = """
+import sys, threading
+from pathlib import Path
+from swarm.transport import TransportOptions, open_session, start_router
+config = Path(sys.argv[1]) if len(sys.argv) > 1 else None
+heard = threading.Event()
+with start_router() as (_, endpoint):
+    opts = TransportOptions(connect=(endpoint,), config=config)
+    with open_session(opts) as sub, open_session(opts) as pub:
+        sub.declare_subscriber("big", lambda sample: heard.set())
+        while not heard.is_set():
+            pub.put("big", bytes(8192))  # a dense world's batch is 3.5 KB; Zenoh's threshold 3 KB
+            heard.wait(0.2)
+        print("shm" if ".zenoh" in Path("/proc/self/maps").read_text() else "no shm")
+"""
+
+
+def test_a_large_put_goes_without_shared_memory_unless_the_user_asks(tmp_path: Path) -> None:
+    """Real sessions through a real router: an 8 KB put is not copied into a shared-memory pool
+    (which every receiving process would map: 16 MiB of RSS each), unless a config file says so."""
+    import subprocess
+
+    default = subprocess.run([sys.executable, "-c", BIG_PUT], capture_output=True, text=True, timeout=60)
+    assert default.stdout.strip() == "no shm", default.stderr
+    wanted = tmp_path / "shm.json5"
+    wanted.write_text("{ transport: { shared_memory: { enabled: true } } }\n")
+    asked = subprocess.run([sys.executable, "-c", BIG_PUT, str(wanted)], capture_output=True, text=True, timeout=60)
+    assert asked.stdout.strip() == "shm", asked.stderr
 
 
 # --------------------------------------------------------------------------
