@@ -30,7 +30,7 @@ import sys
 import threading
 import time
 from collections import Counter
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import replace
 from pathlib import Path
 from types import FrameType
@@ -326,7 +326,8 @@ class Node:
                     # CPU seconds of the whole process (Zenoh's threads too), for the overload check and benchmarks.
                     self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid(),
                                cpu=time.process_time())
-                    body()
+                    with profiled(self.name, self.run.path):
+                        body()
                 self._shut_down()
         finally:
             with self._write_lock:
@@ -472,3 +473,27 @@ def exit_process(code: int) -> NoReturn:
         with contextlib.suppress(Exception):
             stream.flush()
     os._exit(code)
+
+
+PROFILE_ENV = "SWARM_PROFILE"
+
+
+@contextlib.contextmanager
+def profiled(name: str, run_dir: Path) -> Iterator[None]:
+    """Run the body under cProfile if ``SWARM_PROFILE`` names this process (``world``,
+    ``agent-3``, ``agent`` for every agent, comma-separated), on its thread's CPU clock, and
+    write ``<run>/profile-<name>.pstats`` (read it with ``python -m pstats``). Only the main
+    thread is profiled: the callbacks on Zenoh's threads are not."""
+    wanted = {w.strip() for w in os.environ.get(PROFILE_ENV, "").split(",") if w.strip()}
+    if not (wanted & {name, name.split("-")[0]}):
+        yield
+        return
+    import cProfile
+
+    profile = cProfile.Profile(time.thread_time)
+    profile.enable()
+    try:
+        yield
+    finally:
+        profile.disable()
+        profile.dump_stats(str(run_dir / f"profile-{name}.pstats"))
