@@ -70,7 +70,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
                 times.add(record["t"])
             elif record.get("kind") == "event":
                 events.append(record)
-        agent_cpu += _cpu(events, log.stem)
+        agent_cpu += _cpu(events, logfile.name_of(log))
     records = list(iter_jsonl(logfile.find(logs, "world")))
     world = [r for r in records if r.get("kind") == "event"]
     # Relay overhead (wall-clock runs): send stamp to publication, less the link delay drawn, in wall ms.

@@ -164,13 +164,18 @@ class TickMonitor:
 
     def on_tick(self, agent: int, k: int, t_sent: float) -> None:
         """Agent ``agent`` published tick ``k`` at ``t_sent``: late by ``t_sent - (k period + phase)``."""
-        if agent not in self.phases:
+        phase = self.phases.get(agent)
+        if phase is None:
             return
-        due = k * self.period + self.phases[agent]
+        due = k * self.period + phase
         late = t_sent - due > LATE * self.period
         last = self._last_k.get(agent)
-        rows = self._window.setdefault(agent, deque())
-        sums = self._sums.setdefault(agent, [0, 0, 0])
+        rows = self._window.get(agent)
+        if rows is None:  # (not setdefault: it would build a deque and a list for every tick)
+            rows = self._window[agent] = deque()
+            sums = self._sums[agent] = [0, 0, 0]
+        else:
+            sums = self._sums[agent]
         gap = max(0, k - int(rows[-1][3]) - 1) if rows else 0  # (as count_ticks: a gap in k, in arrival order)
         rows.append([due, late, gap, k])
         sums[0] += 1

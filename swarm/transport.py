@@ -37,7 +37,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, cast, get_args
 
@@ -110,6 +110,10 @@ def _check_index(what: str, value: int) -> int:
     return value
 
 
+_UNKNOWN = object()
+_AGENT_IDS_KEPT = 4096
+
+
 @dataclass(frozen=True)
 class Keys:
     """The key expressions of one run, all under ``swarm/<run_id>``.
@@ -124,6 +128,10 @@ class Keys:
     """
 
     run_id: str
+    # agent_of's answers for the keys seen (the world asks of every message it hears; a run has n
+    # keys, so the cache stays small, and is emptied if a sender invents keys by the thousand)
+    _agent_ids: dict[tuple[str, str | None], int | None] = field(
+        default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         _check_chunk("run id", self.run_id)
@@ -198,7 +206,17 @@ class Keys:
         None for a key of another run, another layout or a non-canonical id
         (``-1``, ``03``, ``x``), so a subscriber can ignore what it does not own.
         """
-        parts = str(key).split("/")
+        text = str(key)
+        known = self._agent_ids.get((text, channel), _UNKNOWN)
+        if known is not _UNKNOWN:
+            return known  # type: ignore[return-value]
+        if len(self._agent_ids) >= _AGENT_IDS_KEPT:
+            self._agent_ids.clear()
+        ident = self._agent_ids[(text, channel)] = self._parse_agent(text, channel)
+        return ident
+
+    def _parse_agent(self, key: str, channel: str | None) -> int | None:
+        parts = key.split("/")
         if len(parts) != 5 or parts[0] != KEY_ROOT or parts[1] != self.run_id:
             return None
         if parts[2] != "agent" or (channel is not None and parts[4] != channel):

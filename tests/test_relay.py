@@ -243,13 +243,18 @@ def scattered(d: float, seed: int, n: int = 12) -> Relay:
 
 
 @pytest.mark.parametrize("seed", range(5))
-def test_within_decides_every_pair_as_in_range_does(seed: int) -> None:
+@pytest.mark.parametrize("n", [12, 80])  # a loop over floats for a small swarm, one numpy row for a large one
+def test_within_decides_every_pair_as_in_range_does(seed: int, n: int) -> None:
     from swarm.law import in_range
 
-    relay = scattered(0.5, seed)
-    for i in relay.agents:
-        p = relay.pose(i)
-        assert relay.within(i) == [j for j in relay.agents if j != i and in_range(p, relay.pose(j), 0.5)]
+    relay = scattered(0.5, seed, n)
+    rng = np.random.default_rng(seed + 100)
+    for moves in range(3):  # and again after poses moved in place
+        for i in relay.agents:
+            p = relay.pose(i)
+            assert relay.within(i) == [j for j in relay.agents if j != i and in_range(p, relay.pose(j), 0.5)]
+        for j in relay.agents[1:]:
+            relay.update_pose(j, tuple(rng.uniform(-1.0, 1.0, 3)), 1.0 + moves)
 
 
 @pytest.mark.parametrize("seed", range(5))

@@ -105,6 +105,20 @@ def test_agent_of(key: str, channel: str | None, expected: int | None) -> None:
     assert Keys("r").agent_of(key, channel) == expected
 
 
+def test_agent_of_answers_alike_when_asked_again_and_keeps_few_answers() -> None:
+    """agent_of keeps its answers (the world asks of every message it hears); asked again, with
+    another channel, or after thousands of invented keys, it answers as parsing does."""
+    k = Keys("r")
+    assert [k.agent_of("swarm/r/agent/7/tick") for _ in range(3)] == [7, 7, 7]
+    assert k.agent_of("swarm/r/agent/7/tick", "pose") is None
+    assert k.agent_of("swarm/r/agent/7/tick", None) == 7
+    assert k.agent_of("swarm/r/agent/07/tick") is None and k.agent_of("swarm/r/agent/07/tick") is None
+    for i in range(10_000):  # a sender inventing keys: the answers kept stay bounded
+        assert k.agent_of(f"swarm/r/agent/{i}/tick") == i
+    assert len(k._agent_ids) <= 4096
+    assert k == Keys("r") and hash(k) == hash(Keys("r"))  # what is kept is no part of the value
+
+
 def test_agent_of_accepts_key_expr() -> None:
     k = Keys("r")
     assert k.agent_of(zenoh.KeyExpr(k.tick_out(4))) == 4

@@ -32,6 +32,9 @@ Outcome: TypeAlias = Literal["delivered", "dropped"]
 Point: TypeAlias = tuple[float, float, float]
 
 
+_NUMPY_ROW_FROM = 60  # known agents beyond which one numpy row is cheaper than a loop over floats
+
+
 class Record(NamedTuple):
     """The relay's decision about one copy, for the log.
 
@@ -159,6 +162,7 @@ class Relay:
         self._ids: list[int] = []
         self._row: dict[int, int] = {}
         self._xyz = np.zeros((0, 3))
+        self._points: list[Point] = []  # the same rows as Python floats (the range row of a small swarm)
         self.known_version = 0  # bumped whenever the set of known agents changes (the world logs it then)
         # (delivery time, insertion counter, delivery): the counter keeps
         # equal times in insertion order, hence FIFO per link.
@@ -187,6 +191,7 @@ class Relay:
             self._reindex()
         else:
             self._xyz[row] = point
+            self._points[row] = point
 
     def remove_agent(self, agent_id: int) -> None:
         """Forget an agent (it left): it no longer sends or receives."""
@@ -197,7 +202,8 @@ class Relay:
         """The known agents changed (rare: a first pose, a departure): rebuild the sorted rows."""
         self._ids = sorted(self._poses)
         self._row = {j: r for r, j in enumerate(self._ids)}
-        self._xyz = np.array([self._poses[j][0] for j in self._ids], dtype=float).reshape(len(self._ids), 3)
+        self._points = [self._poses[j][0] for j in self._ids]
+        self._xyz = np.array(self._points, dtype=float).reshape(len(self._ids), 3)
         self.known_version += 1
 
     @property
@@ -211,9 +217,20 @@ class Relay:
         row = self._row.get(src)
         if row is None:
             return []
-        hit = in_range_matrix(self._xyz[row:row + 1], self._xyz, self.comm_range)[0]
         ids = self._ids
-        return [ids[r] for r in hit.nonzero()[0].tolist() if r != row]  # (flatnonzero of a row, without its wrapper)
+        if len(ids) > _NUMPY_ROW_FROM:
+            hit = in_range_matrix(self._xyz[row:row + 1], self._xyz, self.comm_range)[0]
+            return [ids[r] for r in hit.nonzero()[0].tolist() if r != row]  # (flatnonzero of a row, without its wrapper)
+        # in_range, inlined: the same operations in the same order (so the same decisions), on floats,
+        # 2-4x cheaper than numpy's fixed cost for a row of a few tens
+        x0, y0, z0 = self._points[row]
+        d2 = self.comm_range * self.comm_range
+        out = []
+        for r, (x, y, z) in enumerate(self._points):
+            dx, dy, dz = x0 - x, y0 - y, z0 - z
+            if dx * dx + dy * dy + dz * dz <= d2 and r != row:
+                out.append(ids[r])
+        return out
 
     def pose(self, agent_id: int) -> Point | None:
         """Latest known position of an agent, or None."""
