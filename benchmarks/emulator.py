@@ -158,7 +158,7 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
     copies = [m for m in data.messages if m.get("type") == "phi"]
     delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
     report = check_run(data)
-    log_bytes = sum(f.stat().st_size for f in (out / "logs").glob("*.jsonl*"))
+    log_bytes = sum(f.stat().st_size for f in logfile.logs_in(out / "logs").values())
     return {
         "config": cfg.name, "n": cfg.n, "rate": cfg.rate, "phase": cfg.phase, "scale": scale,
         "cpu_per_tick_ms": 1e3 * agents_cpu / ticks,

@@ -62,7 +62,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
     manifest = json.loads((run_dir / "manifest.json").read_text())
     logs = run_dir / "logs"
     agent_cpu, ticks, times = 0.0, 0, set()
-    for log in sorted(logs.glob("agent-*.jsonl*")):  # (.jsonl from an older commit)
+    for name, log in logfile.logs_in(logs, "agent-*").items():  # (.jsonl from an older commit)
         events = []
         for record in iter_jsonl(log):
             if record.get("kind") == "tick":
@@ -70,7 +70,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
                 times.add(record["t"])
             elif record.get("kind") == "event":
                 events.append(record)
-        agent_cpu += _cpu(events, logfile.name_of(log))
+        agent_cpu += _cpu(events, name)
     records = list(iter_jsonl(logfile.find(logs, "world")))
     world = [r for r in records if r.get("kind") == "event"]
     # Relay overhead (wall-clock runs): send stamp to publication, less the link delay drawn, in wall ms.
@@ -86,7 +86,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
         "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
         "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
         "relay_p50_ms": relay[0], "relay_p99_ms": relay[1],
-        "log_mb": sum(f.stat().st_size for f in logs.glob("*.jsonl*")) / 1e6,
+        "log_mb": sum(f.stat().st_size for f in logfile.logs_in(logs).values()) / 1e6,
         "ready_s": float(manifest.get("ready_after", float("nan"))),
     }
 

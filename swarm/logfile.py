@@ -16,6 +16,7 @@ ISA-L's implementation (``isal``; zlib's own takes 10 us and compresses less).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -75,23 +76,82 @@ def logs_in(folder: Path, pattern: str = "*") -> dict[str, Path]:
 
 def chunks(path: Path, size: int = 1 << 20) -> Iterator[bytes]:
     """The text of a log in pieces, decompressed if it is gzip: what a writer has flushed so
-    far, even from a stream that a kill (or a writer still at work) left without its end."""
+    far, even from a stream that a kill (or a writer still at work) left without its end.
+
+    Bytes that do not decode raise :class:`LogFormatError` naming the file and the offset,
+    unless nothing but zeros follows them (what a crash of the machine can leave at a file's
+    end): then the text decoded before them is the log, with a warning, as for a torn line."""
     with path.open("rb") as f:
         if not path.name.endswith(".gz"):
             while piece := f.read(size):
                 yield piece
             return
-        inflate = zlib.decompressobj(GZIP)
+        decoder = _Inflater()
         while piece := f.read(size):
-            while piece:
-                try:
-                    yield inflate.decompress(piece)
-                except zlib.error as exc:
-                    raise LogFormatError(f"{path}: not a readable gzip log ({exc})") from None
-                if not inflate.eof:
-                    break
-                # one member ended (a restarted process appends another): the next starts here
-                piece, inflate = inflate.unused_data, zlib.decompressobj(GZIP)
+            yield decoder.feed(piece)
+            if decoder.damaged is not None:
+                at, why = decoder.damaged
+                f.seek(at)
+                if f.read().strip(b"\0"):
+                    raise LogFormatError(f"{path}: not a readable gzip log from byte {at} on ({why})")
+                log.warning("%s: skipping what cannot be decoded from byte %d on (zeros follow: a crash)", path, at)
+                return
+
+
+_SLICE = 64  # compressed bytes fed at a time to find where damage starts
+
+
+class _Inflater:
+    """A log's gzip streams decoded piece by piece as one text, with what a writer appending to
+    it must know: whether the last stream ended, and the CRC and length of an open one's text."""
+
+    def __init__(self) -> None:
+        self._inflate = zlib.decompressobj(GZIP)
+        self.ended = True  # no stream begun, or the last one ended
+        self.crc = self.length = 0  # of the open stream's text
+        self.last = b""  # the text's last byte
+        self.offset = 0  # compressed bytes taken in
+        self.damaged: tuple[int, str] | None = None  # (where undecodable bytes start, zlib's reason)
+
+    def feed(self, piece: bytes) -> bytes:
+        if self.damaged is not None:
+            return b""
+        text = self._decode_up_to_damage(piece, _SLICE)
+        self.offset += len(piece)
+        return text
+
+    def _decode_up_to_damage(self, piece: bytes, step: int, start: int = 0) -> bytes:
+        """The text of ``piece`` (at ``start`` within this feed), or of what precedes the first
+        undecodable byte, found by decoding again ``step`` bytes at a time, then one at a time."""
+        state = (self._inflate.copy(), self.ended, self.crc, self.length, self.last)
+        try:
+            return self._decode(piece)
+        except zlib.error as exc:
+            self._inflate, self.ended, self.crc, self.length, self.last = state
+            if len(piece) == 1:
+                self.damaged = (self.offset + start, str(exc))
+                return b""
+        parts = []
+        for i in range(0, len(piece), step):
+            parts.append(self._decode_up_to_damage(piece[i:i + step], 1, start + i))
+            if self.damaged is not None:
+                break
+        return b"".join(parts)
+
+    def _decode(self, piece: bytes) -> bytes:
+        parts = []
+        while piece:
+            text = self._inflate.decompress(piece)
+            self.ended = False
+            if text:
+                parts.append(text)
+                self.crc, self.length, self.last = zlib.crc32(text, self.crc), self.length + len(text), text[-1:]
+            if not self._inflate.eof:
+                break
+            # one stream ended (a restarted process appends another): the next starts here
+            piece, self._inflate = self._inflate.unused_data, zlib.decompressobj(GZIP)
+            self.ended, self.crc, self.length = True, 0, 0
+        return b"".join(parts)
 
 
 def read(path: Path) -> bytes:
@@ -109,6 +169,8 @@ class JsonlWriter:
     compressed at each flush, which ends on a sync point so that a reader decodes all of them.
     Threads may share a writer (the launcher's events come from several): one at a time
     compresses and writes, so the stream's pieces reach the file in the order they were made.
+    A piece that cannot be written whole (disk full) is cut off again, so the log still decodes
+    up to its last good flush, and the writer writes nothing more: every later write raises.
     """
 
     def __init__(
@@ -119,9 +181,14 @@ class JsonlWriter:
         self._deflate = _deflate.compressobj(LEVEL, _deflate.DEFLATED, GZIP) if path.name.endswith(".gz") else None
         if self._deflate is None:
             _drop_torn_tail(path)
+            self._file: IO[bytes] = path.open("ab")
         else:
             _end_torn_stream(path)
-        self._file: IO[bytes] = path.open("ab")
+            # unbuffered: a flush is one piece, written at once, and no half-written piece waits
+            # in a buffer to be written after the failure that cut it off
+            self._file = path.open("ab", buffering=0)
+        self._good = self._file.seek(0, os.SEEK_END)  # where the last whole piece ends
+        self._failed: OSError | None = None
         self._pending: list[bytes] = []
         self._lock = threading.Lock()
         self._clock = clock
@@ -135,6 +202,8 @@ class JsonlWriter:
         # (see finite()).
         line = orjson.dumps(record, option=_ORJSON)
         with self._lock:
+            if self._failed is not None:
+                raise OSError(f"{self.path}: an earlier write failed ({self._failed}); the log ends there")
             if self._deflate is None:
                 self._file.write(line)
             else:
@@ -154,11 +223,30 @@ class JsonlWriter:
             self._flush()
 
     def _flush(self) -> None:
-        if self._pending and self._deflate is not None:
-            text = b"".join(self._pending)
-            self._pending.clear()
-            self._file.write(self._deflate.compress(text) + self._deflate.flush(_deflate.Z_SYNC_FLUSH))
-        self._file.flush()
+        if self._deflate is None:
+            self._file.flush()
+            return
+        if self._failed is not None or not self._pending:
+            return
+        text = b"".join(self._pending)
+        self._pending.clear()
+        self._write_whole(self._deflate.compress(text) + self._deflate.flush(_deflate.Z_SYNC_FLUSH))
+
+    def _write_whole(self, piece: bytes) -> None:
+        """Write a piece of the stream, all of it, or cut the file back to before it and fail."""
+        view = memoryview(piece)
+        try:
+            while view:
+                written = self._file.write(view)
+                if not written:
+                    raise OSError(f"{self.path}: nothing written")
+                view = view[written:]
+        except OSError as exc:
+            self._failed = exc
+            with contextlib.suppress(OSError):
+                os.ftruncate(self._file.fileno(), self._good)
+            raise
+        self._good += len(piece)
 
     def close(self) -> None:
         """Flush, end the gzip stream, and close; if the flush fails (disk full) the file is
@@ -169,13 +257,16 @@ class JsonlWriter:
     def _close(self) -> None:
         if self._file.closed:
             return
+        if self._failed is not None:  # the log ends at its last good flush: closed, and said again
+            self._file.close()
+            raise OSError(f"{self.path}: an earlier write failed ({self._failed}); the log ends there")
         try:
             self._flush()
-            if self._deflate is not None:
-                self._file.write(self._deflate.flush())  # the stream's end: its length and CRC
-                self._deflate = None
+            if self._deflate is not None and self._failed is None:
+                self._write_whole(self._deflate.flush())  # the stream's end: its length and CRC
             self._file.flush()
         finally:
+            self._deflate = None  # (a write after close meets the closed file, as a plain log's does)
             try:
                 self._file.close()
             except OSError:  # (its buffer could not be written out: close the file under it)
@@ -197,43 +288,44 @@ def _end_torn_stream(path: Path) -> None:
     Its last flush ended on a sync point (the writer compresses whole records only), so the
     stream is ended where it stands: an empty final block and the trailer (CRC and length of its
     text), appended, so that a reader following the file keeps its place. Only if the kill tore a
-    flush in two is the log written again whole, as one ended stream without its torn last line.
+    flush in two, or a crash left zeros at the end, is the log written again whole, as one ended
+    stream of the text before, without a torn last line (a reader following it must start again).
     """
     try:
         if path.stat().st_size == 0:  # (nothing written yet; or a device, which reads forever)
             return
-        with path.open("rb") as f:
-            data = f.read()
     except FileNotFoundError:
         return
-    inflate, member, ended, rest = zlib.decompressobj(GZIP), [], True, data
-    texts: list[bytes] = []
+    decoder = _Inflater()
+    with path.open("rb") as f:
+        while piece := f.read(1 << 20):
+            decoder.feed(piece)
+        f.seek(max(0, f.tell() - len(_SYNC_POINT)))
+        tail = f.read()
+    if decoder.damaged is None:
+        if decoder.ended:
+            return  # every stream ended: a new one may follow
+        if tail == _SYNC_POINT and decoder.last == b"\n":
+            with path.open("ab") as f:
+                f.write(_FINAL_EMPTY_BLOCK + struct.pack("<II", decoder.crc, decoder.length & 0xFFFFFFFF))
+            return
     try:
-        while rest:
-            member.append(inflate.decompress(rest))
-            if not inflate.eof:
-                ended = False
-                break
-            texts += member
-            rest, inflate, member = inflate.unused_data, zlib.decompressobj(GZIP), []
-    except zlib.error as exc:
-        raise LogFormatError(f"{path}: not a readable gzip log ({exc}); not appending to it") from None
-    if ended:
-        return  # every stream ended (or the file is empty): a new one may follow
-    text = b"".join(member)
-    if data.endswith(_SYNC_POINT) and text.endswith(b"\n"):
-        with path.open("ab") as f:
-            f.write(_FINAL_EMPTY_BLOCK + struct.pack("<II", zlib.crc32(text), len(text) & 0xFFFFFFFF))
-        return
-    whole = b"".join(texts) + text
+        whole = read(path)
+    except LogFormatError as exc:
+        raise LogFormatError(f"{exc}; not appending to it") from None
     cut = whole.rfind(b"\n") + 1
     if cut < len(whole):
         log.warning("%s: dropped a torn last line of %d bytes before appending", path, len(whole) - cut)
     deflate = _deflate.compressobj(LEVEL, _deflate.DEFLATED, GZIP)
     tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        f.write(deflate.compress(whole[:cut]) + deflate.flush())
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            f.write(deflate.compress(whole[:cut]) + deflate.flush())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 _SYNC_POINT = b"\x00\x00\xff\xff"  # how a sync flush ends: an empty stored block

@@ -42,7 +42,7 @@ from swarm import messages as M
 from swarm import fault_codec, refusals, tls
 from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
-from swarm.logfile import JsonlWriter
+from swarm.logfile import JsonlWriter, LogFormatError
 from swarm.procs import EXIT_LOG_FAILED, EXIT_NO_START
 from swarm.rundir import RunDir, open_existing
 from swarm.scenario import Scenario, load
@@ -102,7 +102,10 @@ class Node:
         except AccessError as exc:
             raise SystemExit(f"{role} {ident}: {exc}") from None
         name = f"agent-{ident}" if role == "agent" else role
-        self._writer = JsonlWriter(self.run.role_log(name))
+        try:
+            self._writer = JsonlWriter(self.run.role_log(name))
+        except (OSError, LogFormatError) as exc:  # (a predecessor's log it cannot go on from: said, not a traceback)
+            raise SystemExit(f"{role} {ident}: cannot open its log: {exc}") from None
         self._write_lock = threading.Lock()
         self.started = threading.Event()
         self.stopping = threading.Event()  # the run is over for this process (its loop ends)
@@ -496,4 +499,7 @@ def profiled(name: str, run_dir: Path) -> Iterator[None]:
         yield
     finally:
         profile.disable()
-        profile.dump_stats(str(run_dir / f"profile-{name}.pstats"))
+        path = run_dir / f"profile-{name}.pstats"
+        if path.exists():  # (a restarted agent: its predecessor's profile stays)
+            path = run_dir / f"profile-{name}-{os.getpid()}.pstats"
+        profile.dump_stats(str(path))

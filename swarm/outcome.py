@@ -20,21 +20,12 @@ EXPECTED_STOPS = ("duration reached", "launcher said stop")
 TAIL = 1 << 16  # bytes read from a log's end to find its stop event
 
 
-def count(path: Path, needle: bytes) -> int:
-    """How often ``needle`` occurs in the log's text, read in pieces. Each piece is searched with
-    the last ``len(needle) - 1`` bytes before it, which hold no whole needle: one split between
-    two pieces is found once, and none twice."""
-    total, carry = 0, b""
-    for piece in logfile.chunks(path):
-        data = carry + piece
-        total += data.count(needle)
-        carry = data[max(0, len(data) - len(needle) + 1):] if len(needle) > 1 else b""  # (max: a short piece)
-    return total
-
-
 def stop_event(path: Path) -> dict[str, Any] | None:
     """The process's last ``stop`` event, from the end of its log; None if it wrote none."""
-    text = logfile.read(path)
+    return _last_stop(logfile.read(path))
+
+
+def _last_stop(text: bytes) -> dict[str, Any] | None:
     for line in reversed(text[max(0, len(text) - TAIL):].splitlines()):
         if b'"event":"stop"' in line:
             try:
@@ -50,7 +41,11 @@ def events(path: Path) -> Iterator[dict[str, Any]]:
     """The events of a log, without parsing its other records (the end of a run reads them all)."""
     if not path.is_file():
         return
-    for line in logfile.read(path).splitlines():
+    try:
+        text = logfile.read(path)
+    except logfile.LogFormatError:  # (swarm.outcome.problems names a log it cannot read)
+        return
+    for line in text.splitlines():
         if b'"kind":"event"' in line:
             try:
                 record = json.loads(line)
@@ -64,21 +59,29 @@ def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> li
     """What makes a run that ended on time untrustworthy, one line each (empty: nothing).
 
     ``names``: the processes of the run (``world``, ``target``, ``agent-<i>``); ``killed``: those a
-    fault killed on purpose (their log ends without a stop event).
+    fault killed on purpose (their log ends without a stop event). Each log is read once.
     """
     names, killed = list(names), set(killed)
     found: list[str] = []
-    missing = [n for n in names if not logfile.find(logs, n).is_file()]
-    found += [f"{n} wrote no log ({logfile.find(logs, n)} is missing)" for n in missing]
-    agents = [n for n in names if n.startswith("agent-") and n not in missing]
-    if agents and not any(count(logfile.find(logs, n), b'"kind":"tick"') for n in agents):
+    texts: dict[str, bytes] = {}
+    for n in names:
+        path = logfile.find(logs, n)
+        if not path.is_file():
+            found.append(f"{n} wrote no log ({path} is missing)")
+            continue
+        try:
+            texts[n] = logfile.read(path)
+        except logfile.LogFormatError as exc:  # (damaged past reading: said, and read no further)
+            found.append(f"{n}'s log cannot be read: {exc}")
+    agents = [n for n in names if n.startswith("agent-") and n in texts]
+    if agents and not any(b'"kind":"tick"' in texts[n] for n in agents):
         found.append("no agent ticked")
-    if "world" in names and "world" not in missing and not count(logfile.find(logs, "world"), b'"kind":"sent"'):
+    if "world" in texts and b'"kind":"sent"' not in texts["world"]:
         found.append("the world relayed nothing")
     for n in names:
-        if n in missing or n in killed:
+        if n not in texts or n in killed:
             continue
-        stop = stop_event(logfile.find(logs, n))
+        stop = _last_stop(texts[n])
         if stop is None:
             found.append(f"{n} logged no stop event")
         elif stop.get("reason") not in EXPECTED_STOPS:

@@ -157,17 +157,73 @@ def test_a_gzip_log_is_half_its_text_or_less(tmp_path: Path) -> None:
 
 def test_a_damaged_gzip_log_is_named(tmp_path: Path) -> None:
     path = tmp_path / "world.jsonl.gz"
-    with JsonlWriter(path) as w:
-        w.write({"k": 1})
+    with JsonlWriter(path, flush_interval=0.0) as w:
+        for k in range(2000):
+            w.write({"k": k, "x": k * 0.1})
     data = bytearray(path.read_bytes())
-    data[12:16] = b"\xff\xff\xff\xff"  # inside the deflate data
+    middle = len(data) // 2
+    data[middle:middle + 8] = b"\xff" * 8  # inside the deflate data, with much after it
     path.write_bytes(bytes(data))
-    with pytest.raises(LogFormatError, match=r"world\.jsonl\.gz: not a readable gzip log"):
+    with pytest.raises(LogFormatError, match=r"world\.jsonl\.gz: not a readable gzip log from byte \d+ on"):
         list(iter_jsonl(path))
     with pytest.raises(LogFormatError, match=r"world\.jsonl\.gz: not a readable gzip log .*not appending"):
         JsonlWriter(path)
     (tmp_path / "empty.jsonl.gz").touch()  # a writer opened it and died before its first flush
     assert list(iter_jsonl(tmp_path / "empty.jsonl.gz")) == []
+
+
+def test_zeros_a_crash_left_after_a_gzip_log_end_it_like_a_torn_line(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """After a machine crash a file can end in zeros (its length was written, its data not):
+    the text before them is the log, with a warning, and a restarted writer goes on from it."""
+    path = tmp_path / "agent-1.jsonl.gz"
+    w = JsonlWriter(path, flush_interval=0.0)
+    for k in range(300):
+        w.write({"k": k})
+    w._file.close()  # as if killed: the stream never ended
+    path.write_bytes(path.read_bytes() + bytes(512))
+    with caplog.at_level(logging.WARNING):
+        assert [r["k"] for r in iter_jsonl(path)] == list(range(300))
+    assert "zeros follow" in caplog.text
+    with JsonlWriter(path) as again:
+        again.write({"k": 300})
+    assert [json.loads(line)["k"] for line in gzip.decompress(path.read_bytes()).splitlines()] == list(range(301))
+
+
+def test_a_write_that_fails_leaves_the_log_readable_to_its_last_good_flush(tmp_path: Path) -> None:
+    """A real process whose file size limit is reached mid-flush (as a full disk would): the piece
+    it could not write whole is cut off, the writer refuses more, and the log still decodes,
+    then and after a restart, to the flush before."""
+    path = tmp_path / "agent-1.jsonl.gz"
+    code = (
+        "import resource, signal, sys\n"
+        "from pathlib import Path\n"
+        "from swarm.logfile import JsonlWriter\n"
+        "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+        f"w = JsonlWriter(Path({str(path)!r}), flush_interval=1e9)\n"
+        "for k in range(300): w.write({'k': k, 'p': [k * 0.1, k * 0.2, k * 0.3]})\n"
+        "w.flush()\n"
+        f"size = Path({str(path)!r}).stat().st_size\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (size + 2000, resource.RLIM_INFINITY))\n"
+        "for k in range(300, 1300): w.write({'k': k, 'p': [k * 0.1, k * 0.2, k * 0.3]})\n"
+        "try:\n"
+        "    w.flush()\n"
+        "except OSError as exc:\n"
+        "    print('failed:', exc.errno)\n"
+        "try:\n"
+        "    w.write({'k': 9999})\n"
+        "except OSError as exc:\n"
+        "    print('refused')\n"
+        "resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))\n"
+        "w.close()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.stdout.split("\n")[:2] == ["failed: 27", "refused"], done.stderr
+    assert [r["k"] for r in iter_jsonl(path)] == list(range(300))  # no garbage after the cut
+    with JsonlWriter(path) as w:
+        w.write({"k": 300})
+    assert [r["k"] for r in iter_jsonl(path)] == list(range(301))
 
 
 def test_a_log_is_found_by_its_name_in_either_form(tmp_path: Path) -> None:

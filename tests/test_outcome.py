@@ -57,11 +57,15 @@ def test_an_agent_killed_by_a_fault_needs_no_stop_event(tmp_path: Path) -> None:
     assert outcome.problems(write(tmp_path / "logs", content), NAMES, killed=["agent-2"]) == []
 
 
-@pytest.mark.parametrize("name", ["f.jsonl", "f.jsonl.gz"])
-def test_count_finds_a_needle_split_between_chunks_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str) -> None:
-    path = tmp_path / name
-    text = b'xx"kind":"tick"' * 5 + b"tail"
-    path.write_bytes(gzip.compress(text) if name.endswith(".gz") else text)
-    chunks = logfile.chunks
-    monkeypatch.setattr(logfile, "chunks", lambda p: chunks(p, size=7))
-    assert outcome.count(path, b'"kind":"tick"') == 5
+def test_a_log_damaged_past_reading_is_named_not_a_crash(tmp_path: Path) -> None:
+    """The end of a run reads every log: one whose gzip stream is damaged in the middle is a
+    problem of the run, named, and the others are still judged."""
+    logs = write(tmp_path / "logs", good())
+    (logs / "world.jsonl").unlink()
+    text = "".join(json.dumps({"kind": "sent", "k": k, "x": k / 7}) + "\n" for k in range(3000))
+    data = bytearray(gzip.compress(text.encode()))
+    data[len(data) // 2:len(data) // 2 + 8] = b"\xff" * 8
+    (logs / "world.jsonl.gz").write_bytes(bytes(data))
+    found = outcome.problems(logs, NAMES)
+    assert len(found) == 1 and found[0].startswith(f"world's log cannot be read: {logs}/world.jsonl.gz: not a readable")
+    assert list(outcome.events(logfile.find(logs, "world"))) == []

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import psutil
 import pytest
 import runlogs
 from harness import ProcessSpawner, wait_for
@@ -315,6 +316,13 @@ def test_the_manifest_written_from_several_threads_at_once_is_always_whole(tmp_p
     assert sorted(p.name for p in run.path.iterdir()) == ["logs", "manifest.json", "scenario.toml"]
 
 
+def _running(pid: int) -> bool:
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
 def test_a_run_whose_launcher_was_killed_is_marked_crashed_by_the_next_command(
     tmp_path: Path, processes: ProcessSpawner, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -325,7 +333,12 @@ def test_a_run_whose_launcher_was_killed_is_marked_crashed_by_the_next_command(
              watch=[launcher])
     launcher.send_signal(signal.SIGKILL)
     launcher.wait(10)
-    assert json.loads((out / "manifest.json").read_text())["status"] == "running"  # as it left it
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["status"] == "running"  # as it left it
+    # Its processes stop by themselves when it is gone (test_launcher); waited for here, so none
+    # outlives the test (an orphan may be reparented to this runner, once a subreaper).
+    pids = [p["pid"] for p in manifest.get("processes", [])]
+    wait_for(lambda: not any(_running(pid) for pid in pids), 30, what="the run's processes stopping")
     assert cli.main(["fault", str(out), "list"]) == 2
     err = capsys.readouterr().err
     assert "is not running (status: crashed: the process that ran it" in err, err
