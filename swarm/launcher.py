@@ -468,14 +468,16 @@ class Launcher:
         run that ended on time has no result to trust: swarm.outcome)."""
         died = [c.name for c in self.children if not c.killed_by and (c.died_early or c.poll() not in (0, None))]
         last = {access.identity(c.role, c.ident): c for c in self.children}  # by log name (a restart shares one)
+        read = outcome.summaries(self.run_dir.logs, last)  # (each log read once, for both questions)
         if status == "finished" and not died:  # on time, every process exited 0: is there a result?
-            found = outcome.problems(self.run_dir.logs, last, killed=[n for n, c in last.items() if c.killed_by])
+            found = outcome.problems(self.run_dir.logs, last, killed=[n for n, c in last.items() if c.killed_by],
+                                     read=read)
             if found:
                 status = "failed: " + "; ".join(found)
                 print(f"swarm run: {status}", file=sys.stderr)
         if self.write_failed and not status.startswith("failed"):
             status = f"failed: {self.write_failed}"
-        refused = refusals.count({n: outcome.events(self.run_dir.role_log(n)) for n in last})
+        refused = refusals.count({n: r.events for n, r in read.items() if isinstance(r, outcome.LogSummary)})
         if refused.total:
             print(f"swarm run: {refused.text()}", file=sys.stderr)
         try:

@@ -9,7 +9,8 @@ with the problem in its manifest.
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,34 +18,40 @@ from swarm import logfile
 
 EXPECTED_STOPS = ("duration reached", "launcher said stop")
 """Why a process may stop at the end of a good run: its time is over, or the launcher said so."""
-TAIL = 1 << 16  # bytes read from a log's end to find its stop event
 
 
-def stop_event(path: Path) -> dict[str, Any] | None:
-    """The process's last ``stop`` event, from the end of its log; None if it wrote none."""
-    return _last_stop(logfile.read(path))
+@dataclass
+class LogSummary:
+    """What the end of a run needs of a process's log, read in one pass without holding it."""
+
+    ticked: bool = False  # it has a tick record
+    relayed: bool = False  # it has a sent record (the world's)
+    events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def stop(self) -> dict[str, Any] | None:
+        """Its last ``stop`` event; None if it wrote none."""
+        return next((e for e in reversed(self.events) if e.get("event") == "stop"), None)
 
 
-def _last_stop(text: bytes) -> dict[str, Any] | None:
-    for line in reversed(text[max(0, len(text) - TAIL):].splitlines()):
-        if b'"event":"stop"' in line:
-            try:
-                record = json.loads(line)
-            except ValueError:
-                continue
-            if isinstance(record, dict):
-                return record
-    return None
+def summarize(path: Path) -> LogSummary:
+    """:class:`LogSummary` of the log at ``path``; :class:`swarm.logfile.LogFormatError` if it
+    cannot be read. Only the lines that hold an event are parsed."""
+    summary, carry = LogSummary(), b""
+    for piece in logfile.chunks(path):
+        data = carry + piece
+        cut = data.rfind(b"\n") + 1
+        whole, carry = data[:cut], data[cut:]
+        summary.ticked = summary.ticked or b'"kind":"tick"' in whole
+        summary.relayed = summary.relayed or b'"kind":"sent"' in whole
+        if b'"kind":"event"' in whole:
+            summary.events += _events(whole)
+    summary.events += _events(carry)  # (a torn last line parses as nothing)
+    return summary
 
 
-def events(path: Path) -> Iterator[dict[str, Any]]:
-    """The events of a log, without parsing its other records (the end of a run reads them all)."""
-    if not path.is_file():
-        return
-    try:
-        text = logfile.read(path)
-    except logfile.LogFormatError:  # (swarm.outcome.problems names a log it cannot read)
-        return
+def _events(text: bytes) -> list[dict[str, Any]]:
+    out = []
     for line in text.splitlines():
         if b'"kind":"event"' in line:
             try:
@@ -52,36 +59,55 @@ def events(path: Path) -> Iterator[dict[str, Any]]:
             except ValueError:  # (a torn last line: the readers say so; here it holds no count)
                 continue
             if isinstance(record, dict):
-                yield record
+                out.append(record)
+    return out
 
 
-def problems(logs: Path, names: Iterable[str], killed: Iterable[str] = ()) -> list[str]:
+def summaries(logs: Path, names: Iterable[str]) -> dict[str, LogSummary | logfile.LogFormatError]:
+    """:func:`summarize` of each of these processes' logs that exists (or why it cannot be read):
+    the end of a run reads each log once, for :func:`problems` and for the refusals."""
+    out: dict[str, LogSummary | logfile.LogFormatError] = {}
+    for n in names:
+        path = logfile.find(logs, n)
+        if path.is_file():
+            try:
+                out[n] = summarize(path)
+            except logfile.LogFormatError as exc:
+                out[n] = exc
+    return out
+
+
+def problems(
+    logs: Path, names: Iterable[str], killed: Iterable[str] = (),
+    read: dict[str, LogSummary | logfile.LogFormatError] | None = None,
+) -> list[str]:
     """What makes a run that ended on time untrustworthy, one line each (empty: nothing).
 
     ``names``: the processes of the run (``world``, ``target``, ``agent-<i>``); ``killed``: those a
-    fault killed on purpose (their log ends without a stop event). Each log is read once.
+    fault killed on purpose (their log ends without a stop event); ``read``: their logs'
+    :func:`summaries`, if the caller has them already.
     """
     names, killed = list(names), set(killed)
+    read = summaries(logs, names) if read is None else read
     found: list[str] = []
-    texts: dict[str, bytes] = {}
+    good: dict[str, LogSummary] = {}
     for n in names:
-        path = logfile.find(logs, n)
-        if not path.is_file():
-            found.append(f"{n} wrote no log ({path} is missing)")
-            continue
-        try:
-            texts[n] = logfile.read(path)
-        except logfile.LogFormatError as exc:  # (damaged past reading: said, and read no further)
-            found.append(f"{n}'s log cannot be read: {exc}")
-    agents = [n for n in names if n.startswith("agent-") and n in texts]
-    if agents and not any(b'"kind":"tick"' in texts[n] for n in agents):
+        summary = read.get(n)
+        if summary is None:
+            found.append(f"{n} wrote no log ({logfile.find(logs, n)} is missing)")
+        elif isinstance(summary, logfile.LogFormatError):  # (damaged past reading: said, and read no further)
+            found.append(f"{n}'s log cannot be read: {summary}")
+        else:
+            good[n] = summary
+    agents = [n for n in names if n.startswith("agent-") and n in good]
+    if agents and not any(good[n].ticked for n in agents):
         found.append("no agent ticked")
-    if "world" in texts and b'"kind":"sent"' not in texts["world"]:
+    if "world" in good and not good["world"].relayed:
         found.append("the world relayed nothing")
     for n in names:
-        if n not in texts or n in killed:
+        if n not in good or n in killed:
             continue
-        stop = _last_stop(texts[n])
+        stop = good[n].stop
         if stop is None:
             found.append(f"{n} logged no stop event")
         elif stop.get("reason") not in EXPECTED_STOPS:

@@ -68,4 +68,4 @@ def test_a_log_damaged_past_reading_is_named_not_a_crash(tmp_path: Path) -> None
     (logs / "world.jsonl.gz").write_bytes(bytes(data))
     found = outcome.problems(logs, NAMES)
     assert len(found) == 1 and found[0].startswith(f"world's log cannot be read: {logs}/world.jsonl.gz: not a readable")
-    assert list(outcome.events(logfile.find(logs, "world"))) == []
+    assert isinstance(outcome.summaries(logs, ["world"])["world"], logfile.LogFormatError)
