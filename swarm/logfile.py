@@ -86,7 +86,7 @@ def chunks(path: Path, size: int = 1 << 20) -> Iterator[bytes]:
             while piece := f.read(size):
                 yield piece
             return
-        decoder = _Inflater()
+        decoder = Inflater()
         while piece := f.read(size):
             yield decoder.feed(piece)
             if decoder.damaged is not None:
@@ -101,7 +101,7 @@ def chunks(path: Path, size: int = 1 << 20) -> Iterator[bytes]:
 _SLICE = 64  # compressed bytes fed at a time to find where damage starts
 
 
-class _Inflater:
+class Inflater:
     """A log's gzip streams decoded piece by piece as one text, with what a writer appending to
     it must know: whether the last stream ended, and the CRC and length of an open one's text."""
 
@@ -296,7 +296,7 @@ def _end_torn_stream(path: Path) -> None:
             return
     except FileNotFoundError:
         return
-    decoder = _Inflater()
+    decoder = Inflater()
     with path.open("rb") as f:
         while piece := f.read(1 << 20):
             decoder.feed(piece)

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import gzip
 import json
-import zlib
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +52,7 @@ class Follow:
     def __init__(self, path: Path) -> None:
         self.path = path
         self._offset = 0
-        self._inflate = zlib.decompressobj(logfile.GZIP)
+        self._decoder = logfile.Inflater() if path.name.endswith(".gz") else None
         self._partial = b""
 
     def new_lines(self) -> list[bytes]:
@@ -63,17 +62,7 @@ class Follow:
             f.seek(self._offset)
             data = f.read()
         self._offset += len(data)
-        if not self.path.name.endswith(".gz"):
-            text = data
-        else:
-            pieces = []
-            while data:
-                pieces.append(self._inflate.decompress(data))
-                if not self._inflate.eof:
-                    break
-                data, self._inflate = self._inflate.unused_data, zlib.decompressobj(logfile.GZIP)
-            text = b"".join(pieces)
-        text = self._partial + text
+        text = self._partial + (self._decoder.feed(data) if self._decoder is not None else data)
         end = text.rfind(b"\n") + 1  # whole lines only; the rest waits for the next call
         self._partial = text[end:]
         return text[:end].splitlines()
