@@ -284,9 +284,9 @@ class World:
         for kind in ("phi", "target"):
             published = [d for copies in batches.values() for d in copies if d.kind == kind]
             if published:
-                self.node.write({"kind": "out", "type": kind, "t": t_out, "dst": [d.dst for d in published],
-                                 "src": [d.src for d in published], "seq": [d.seq for d in published],
-                                 "due": [d.time for d in published]})
+                self.write({"kind": "out", "type": kind, "t": t_out, "dst": [d.dst for d in published],
+                            "src": [d.src for d in published], "seq": [d.seq for d in published],
+                            "due": [d.time for d in published]})
 
     def _log_in_flight(self, now: float) -> None:
         """What was still queued when the world stopped: one ``in_flight`` record per kind."""
@@ -303,9 +303,15 @@ class World:
         Returns the sim time the pass ran at."""
         with self.lock:
             now = self.node.now()
-            self._clear_due(now)
-            self._take_inputs(now)
-            self._publish_due(self.node.now())
+            self.deferred = []  # the pass's records are written after its puts, off the copies' path
+            try:
+                self._clear_due(now)
+                self._take_inputs(now)
+                self._publish_due(self.node.now())
+            finally:
+                records, self.deferred = self.deferred, None
+                for record in records:
+                    self.node.write(record)
             return now
 
     def _wait(self, timeout: float) -> None:
