@@ -15,7 +15,7 @@ next copy or input. So a burst of ticks costs one pass, and their copies to
 one agent, due together, go out in one put.
 
 ``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
-fate of each of its copies, one ``out`` record per publication, and one
+fate of each of its copies, one ``out`` record per pass of publications, and one
 ``in_flight`` record per kind for what was still queued at the end. The format
 is defined, and expanded back into one record per copy for the accounting and
 the analysis, in :mod:`swarm.worldlog`.
