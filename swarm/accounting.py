@@ -308,15 +308,14 @@ class RunRecords:
         """
         logs = Path(data.path) / "logs"
         n = int(data.manifest.get("n_agents") or (max(data.ids) if data.ids else 0))
-        agents = {}
-        for i in range(1, n + 1):
-            log = logfile.find(logs, f"agent-{i}")
-            agents[i] = _read(log, ("tick", "wait", "drain", "event")) if log.exists() else []
+        agent_logs = {i: logfile.find(logs, f"agent-{i}") for i in range(1, n + 1)}
+        agents = {i: _read(log, ("tick", "wait", "drain", "event")) if log.exists() else []
+                  for i, log in agent_logs.items()}
         world_log, target_log = logfile.find(logs, "world"), logfile.find(logs, "target")
         world = _read(world_log, None) if world_log.exists() else []
         target = _read(target_log, ("state", "event")) if target_log.exists() else []
         duplicate = float(data.scenario.get("network", {}).get("duplicate", 0.0))
-        expected = [world_log, target_log, *(logfile.find(logs, f"agent-{i}") for i in range(1, n + 1))]
+        expected = [world_log, target_log, *agent_logs.values()]
         missing = [f"logs/{p.name}" for p in expected if not p.exists()]
         return cls(n=n, duplicate=duplicate, agents=agents, world=world, target=target, missing=missing)
 

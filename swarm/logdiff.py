@@ -62,7 +62,7 @@ def differences(first: Path, second: Path, *, limit: int = 10) -> list[Differenc
     for name in sorted((ours.keys() | theirs.keys()) - set(NOT_COMPARED)):
         a, b = ours.get(name), theirs.get(name)
         if a is None or b is None:
-            out.append(Difference((a or b).name, 0, None, None))  # type: ignore[union-attr]
+            out.append(Difference((ours | theirs)[name].name, 0, None, None))  # (named as the run that has it)
             continue
         ia, ib = _records(a), _records(b)
         line = 0
