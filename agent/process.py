@@ -361,12 +361,10 @@ class AgentProcess:
 
     def _tick(self, now: float, k: int, late: float) -> None:
         assert self.node.clock is not None
-        self._clear_due(now - self.node.clock.offset, now)  # (``now`` is this agent's clock: a skew shifts it)
-        while True:
-            try:
-                kind, msg, extra = self.inbox.get_nowait()
-            except queue.Empty:
-                break
+        if self.faults:
+            self._clear_due(now - self.node.clock.offset, now)  # (``now`` is this agent's clock: a skew shifts it)
+        while not self.inbox.empty():  # (only this thread takes from it)
+            kind, msg, extra = self.inbox.get_nowait()
             self._take(kind, msg, extra, now)
         self._take_input()
         record, phi = self.core.tick(now, k, late)
