@@ -19,7 +19,9 @@ the copies per message the real world made. From the run's logs:
   agent-second; all-ready time; RSS per agent, and its PSS (shared pages split
   among the processes that share them) and USS (its own pages alone): the
   agents are forked from one warm interpreter (swarm/forkserver.py), so RSS
-  counts pages fifty processes share.
+  counts pages fifty processes share. Memory is read once, just after the
+  last tick: nothing watches the processes while they tick (neither the
+  swarm's nor the floor's).
 
 Each swarm figure is shown with the floor's and their ratio.
 
@@ -66,8 +68,6 @@ class Config:
                 f"law.d={self.comm_range}", f"law.delta={self.delta}", f"law.delta0={2 * self.delta}"]
 
 
-SHARED_EVERY = 10  # every how many looks (0.5 s apart) the processes' PSS and USS are read too
-
 # The issue's sizes.
 CONFIGS = [
     Config("n10", 10, comm_range=1.5),  # at d = 0.5, ten agents on paper case 2 are almost never in range
@@ -78,8 +78,16 @@ CONFIGS = [
 ]
 
 
+MEMORY_AFTER = 0.25  # simulated s after the last tick when the processes' memory is read (see run_once)
+
+
 def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale: float = 1.0,
              extra: Sequence[str] = ()) -> dict[str, Any]:
+    """One ``swarm run``, and its figures. Its processes are left alone while they tick: reading
+    every process's memory twice a second (and its PSS every 5 s, walking its page tables) put
+    15-40 % on the relay's p50 and 40-70 % on its p99 at n = 30, which the floor, not watched,
+    did not pay. Their memory is read once, after the last tick (``MEMORY_AFTER``), while they
+    wait for the world's end of input; the launcher's CPU, one small read, every half second."""
     out = workdir / cfg.name
     cmd = [
         sys.executable, "-m", "swarm", "run", "paper-case2", "--quiet", "--out", str(out), *extra,
@@ -89,31 +97,24 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
     for s in cfg.sets():
         cmd += ["--set", s]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    memory: dict[str, list[float]] = {}
-    shared: dict[str, list[tuple[float, float]]] = {}  # role -> (PSS, USS) MiB, every SHARED_EVERY-th look
+    memory: dict[str, list[tuple[float, float, float]]] = {}  # role -> (RSS, PSS, USS) MiB per process
     launcher_cpu = 0.0
-    looks = 0
+    read_memory_at: float | None = None  # wall time
     try:
         parent = psutil.Process(launcher.pid)
         while launcher.poll() is None:
-            time.sleep(0.5)
-            looks += 1
+            time.sleep(0.05 if read_memory_at is not None else 0.5)
             try:
-                procs = [parent, *parent.children(recursive=True)]
                 t = parent.cpu_times()
                 launcher_cpu = t.user + t.system
             except psutil.NoSuchProcess:
                 break
-            for p in procs:
-                try:
-                    rss = p.memory_info().rss / 2**20
-                    role = _role(p.cmdline())
-                    if looks % SHARED_EVERY == 0:  # (reading smaps costs ms a process: seldom)
-                        full = p.memory_full_info()
-                        shared.setdefault(role, []).append((full.pss / 2**20, full.uss / 2**20))
-                except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
-                    continue
-                memory.setdefault(role, []).append(rss)
+            if read_memory_at is None:
+                epoch = _epoch(out)
+                if epoch is not None:
+                    read_memory_at = epoch + (duration + MEMORY_AFTER) / scale
+            elif not memory and time.time() >= read_memory_at:
+                memory = _memory(parent)
         _, err = launcher.communicate(timeout=60)
     finally:
         if launcher.poll() is None:
@@ -121,7 +122,29 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
             launcher.wait()
     if launcher.returncode != 0:
         raise RuntimeError(f"swarm run ({cfg.name}) exited {launcher.returncode}: {err.decode()[-2000:]}")
-    return summarise(out, cfg, duration, delay, memory, launcher_cpu, shared)
+    return summarise(out, cfg, duration, delay, memory, launcher_cpu)
+
+
+def _epoch(out: Path) -> float | None:
+    """The run's start epoch, once the launcher has written it in the manifest."""
+    try:
+        epoch = json.loads((out / "manifest.json").read_text()).get("epoch")
+    except (OSError, ValueError):  # not there yet, or being rewritten
+        return None
+    return float(epoch) if epoch is not None else None
+
+
+def _memory(parent: psutil.Process) -> dict[str, list[tuple[float, float, float]]]:
+    """RSS, PSS and USS (MiB) of each process of the run, by role."""
+    memory: dict[str, list[tuple[float, float, float]]] = {}
+    for p in [parent, *parent.children(recursive=True)]:
+        try:
+            role = _role(p.cmdline())
+            full = p.memory_full_info()
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
+            continue
+        memory.setdefault(role, []).append((full.rss / 2**20, full.pss / 2**20, full.uss / 2**20))
+    return memory
 
 
 def _role(cmdline: list[str]) -> str:
@@ -143,9 +166,9 @@ def pct(x: Any, q: float) -> float:
     return float(np.percentile(x, q)) if len(x) else float("nan")
 
 
-def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dict, launcher_cpu: float,
-              shared: dict | None = None) -> dict[str, Any]:
-    shared = shared or {}
+def summarise(out: Path, cfg: Config, duration: float, delay: float,
+              memory: dict[str, list[tuple[float, float, float]]], launcher_cpu: float) -> dict[str, Any]:
+    agents_memory = np.array(memory.get("agent") or [(float("nan"),) * 3])
     data = load_run(out)
     scale = float(data.scenario["time"]["scale"])
     wall = duration / scale
@@ -172,9 +195,9 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float, memory: dic
         "check": "balanced" if report.ok else f"{report.n_unexplained()} unexplained",
         "log_kb_per_agent_s": log_bytes / 1e3 / (cfg.n * duration),
         "ready_s": float(data.manifest.get("ready_after", float("nan"))),
-        "rss_agent_mib": float(np.median(memory.get("agent", [float("nan")]))),
-        "pss_agent_mib": float(np.median([m[0] for m in shared.get("agent", [])] or [float("nan")])),
-        "uss_agent_mib": float(np.median([m[1] for m in shared.get("agent", [])] or [float("nan")])),
+        "rss_agent_mib": float(np.median(agents_memory[:, 0])),
+        "pss_agent_mib": float(np.median(agents_memory[:, 1])),
+        "uss_agent_mib": float(np.median(agents_memory[:, 2])),
     }
 
 
