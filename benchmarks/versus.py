@@ -12,6 +12,8 @@ reads from the run directory:
 
 * the manifest's speed-up (simulated over wall seconds, virtual time) and
   status;
+* the ticks on time (started within a tenth of the period, from the
+  agents' tick records);
 * CPU per agent tick and the world's CPU per instant, from each process's
   own start and stop events (every thread, Zenoh's too), over the ticks the
   agents logged and the distinct tick times;
@@ -49,11 +51,12 @@ import numpy as np
 from benchmarks.emulator import _cpu
 from swarm import logfile, worldlog
 from swarm.logfile import iter_jsonl
+from swarm.scenario import load
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_RUN = ["paper-case2", "--set", "agents.positions=[]", "--set", "agents.count=50", "--set", "law.delta=0.05",
                "--set", "law.delta0=0.1", "--set", "time.clock=virtual", "--set", "time.duration=10"]
-FIGURES = ("speed_up", "agent_cpu_ms", "world_cpu_ms", "relay_p50_ms", "relay_p99_ms", "log_mb", "ready_s", "command_s")
+FIGURES = ("speed_up", "on_time", "agent_cpu_ms", "world_cpu_ms", "relay_p50_ms", "relay_p99_ms", "log_mb", "ready_s", "command_s")
 RUN_TIMEOUT = 900.0  # wall s for one run
 
 
@@ -61,12 +64,14 @@ def measure(run_dir: Path) -> dict[str, Any]:
     """The figures of one finished run directory."""
     manifest = json.loads((run_dir / "manifest.json").read_text())
     logs = run_dir / "logs"
-    agent_cpu, ticks, times = 0.0, 0, set()
+    agent_cpu, ticks, on_time, times = 0.0, 0, 0, set()
+    tolerance = 0.1 / float(load(run_dir / "scenario.toml").raw["time"]["control_rate"])  # a tenth of the period
     for name, log in logfile.logs_in(logs, "agent-*").items():  # (.jsonl from an older commit)
         events = []
         for record in iter_jsonl(log):
             if record.get("kind") == "tick":
                 ticks += 1
+                on_time += record["late"] <= tolerance
                 times.add(record["t"])
             elif record.get("kind") == "event":
                 events.append(record)
@@ -83,6 +88,7 @@ def measure(run_dir: Path) -> dict[str, Any]:
     return {
         "status": manifest.get("status"),
         "speed_up": float(manifest.get("speed", {}).get("speed_up", float("nan"))),
+        "on_time": on_time / ticks if ticks else float("nan"),
         "agent_cpu_ms": 1e3 * agent_cpu / ticks if ticks else float("nan"),
         "world_cpu_ms": 1e3 * _cpu(world, "world") / len(times) if times else float("nan"),
         "relay_p50_ms": relay[0], "relay_p99_ms": relay[1],
