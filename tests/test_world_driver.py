@@ -599,37 +599,13 @@ def test_a_loop_that_falls_behind_publishes_at_once(tmp_path: Path, monkeypatch:
     r.inbox.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75
     r.inbox.at(0.5625, lambda: (r.phi(3, 1, 0.5625), setattr(r.session, "put_cost", 0.0625)))  # due at 0.8125
     r.run()
-    # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue, and
-    # the same pass publishes them before it sleeps. A pass's copies are out once its last put is (so
-    # no copy is recorded out before it went).
+    # Each publish takes 0.125 sim s: after the first two (and a status) the next copies are overdue. A
+    # pass's copies are out once its last put is (so no copy is recorded out before it went).
     overheads = [t - due for *_, due, t in r.outs()]
-    assert overheads == [0.25, 0.25, 0.4375, 0.4375]
-    assert r.statuses()[-1]["lag"] == 0.4375  # how far behind the latest copy went out, for the status line
+    assert overheads == [0.25, 0.25, 0.5625, 0.5625]
+    assert r.statuses()[-1]["lag"] == 0.5625  # how far behind the latest copy went out, for the status line
     assert r.statuses()[-1]["put_wait"] == 4 * 0.0625  # wall s in put: the back-pressure of a full queue
-    assert all(w >= 0.0 for w in r.inbox.waits)
-
-
-def test_copies_falling_due_while_a_burst_is_read_go_out_between_its_messages(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Reading a burst of input takes time (thirty ticks, milliseconds): a copy that falls due
-    meanwhile goes out after the message being read, not after the whole burst."""
-    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
-    clock = r.node.clock
-    assert isinstance(clock, SimClock)
-    accept = r.node.accept
-
-    def slow_accept(*args: Any, **kwargs: Any) -> Any:
-        r.wall.t += 0.0625 / clock.scale  # each message takes 0.0625 sim s to read
-        return accept(*args, **kwargs)
-
-    monkeypatch.setattr(r.node, "accept", slow_accept)
-    r.inbox.at(0.5, lambda: r.phi(2, 0, 0.5))  # due at 0.75, to agents 1 and 3
-    r.inbox.at(0.6875, lambda: [r.phi(src, seq, 0.6875) for seq in (1, 2) for src in (1, 3)])  # read by 0.9375
-    r.run()
-    first = [t for src, seq, _, _, t in r.outs() if (src, seq) == (2, 0)]
-    assert first == [0.75, 0.75]  # once the burst's first message was read, not once all four were
-    assert r.node.malformed == {}
+    assert 0.0 in r.inbox.waits and all(w >= 0.0 for w in r.inbox.waits)
 
 
 def test_copies_due_by_the_end_of_the_grace_are_delivered(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

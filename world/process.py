@@ -9,11 +9,10 @@ recipient carrying every copy due to it then, on ``deliver/<j>/phi`` (or
 ``deliver/<j>/target``).
 
 One thread does the work. Zenoh's callbacks only hand the payload bytes to a
-queue, stamped with the time the world heard them; the loop publishes what is
-due, takes every message waiting at once and relays them (publishing what
-falls due meanwhile: a burst of thirty ticks takes milliseconds to read), and
-publishes what is due, then sleeps until the next copy or input. So a burst of
-ticks costs one pass, and copies to one agent, due together, go out in one put.
+queue; the loop takes every message waiting at once, stamps them with one
+receive time, relays them, and publishes what is due, then sleeps until the
+next copy or input. So a burst of ticks costs one pass, and their copies to
+one agent, due together, go out in one put.
 
 ``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
 fate of each of its copies, one ``out`` record per pass of publications, and one
@@ -220,7 +219,6 @@ class World:
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
                 self._relay_phi(msg, t_recv)
-            self._publish_if_due()  # (a burst of input takes ms: what falls due meanwhile goes out now)
 
     def check_agent(self, msg: M.TickMsg | M.PoseMsg, now: float) -> str | None:
         """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).
@@ -265,15 +263,9 @@ class World:
             self.deferred.append(record)
 
     # -- output ------------------------------------------------------------
-    def _publish_if_due(self) -> None:
-        """Publish the copies due by now, if any (a look at the queue's head and the clock)."""
-        first = self.relay.next_time()
-        if first is not None and first <= (now := self.node.now()):
-            self._publish_due(now)
-
     def _publish_due(self, now: float) -> None:
         """Publish every copy due by ``now``: one put per recipient (at most MAX_BATCH copies each),
-        in due order per recipient, and one ``out`` record per type for these puts (its time: once the
+        in due order per recipient, and one ``out`` record per type for the pass (its time: once the
         last put is out, so no copy's is earlier than its put's)."""
         due = self.relay.due(min(now, self.until))  # copies due after the end stay in flight
         if not due:
@@ -307,15 +299,13 @@ class World:
                                  "due": [d.time for d in part]})
 
     def step(self) -> float:
-        """One pass of the loop: clear the faults due, publish the copies due, relay the waiting input
-        (publishing what falls due meanwhile), publish the copies due by then. Returns the sim time
-        the pass ran at."""
+        """One pass of the loop: clear the faults due, relay the waiting input, publish the copies due.
+        Returns the sim time the pass ran at."""
         with self.lock:
             now = self.node.now()
             self.deferred = []  # the pass's records are written after its puts, off the copies' path
             try:
                 self._clear_due(now)
-                self._publish_due(now)  # (before the input: reading it is not the due copies' business)
                 self._take_inputs(now)
                 self._publish_due(self.node.now())
             finally:
