@@ -357,13 +357,6 @@ _log_lock = threading.Lock()
 _log_initialised = False
 
 
-CLIENT_RUNTIME = "(rx: (worker_threads: 1))"
-"""Zenoh's thread pools in a client's process. Zenoh receives on two threads by default; a
-client has one link, to its router, whose reads the second thread only shared: with one, an
-agent's receive threads used 4.4-4.7 against 5.7-6.4 ms of CPU a second at n = 30, 50 Hz
-(per-thread schedstat, two interleaved pairs of runs). A router keeps two: it has a link per process."""
-
-
 def init_logging(default_level: str = "error") -> None:
     """Quiet Zenoh's own logs unless ``RUST_LOG`` says otherwise; once per process."""
     global _log_initialised
@@ -474,13 +467,8 @@ def make_config(opts: TransportOptions) -> zenoh.Config:
 
 @contextlib.contextmanager
 def open_session(opts: TransportOptions) -> Iterator[zenoh.Session]:
-    """Open a Zenoh session for ``opts`` and close it on exit, whatever happens.
-
-    A client's process (every agent, the world, the target) receives on one
-    thread (:data:`CLIENT_RUNTIME`) unless ``ZENOH_RUNTIME`` says otherwise."""
+    """Open a Zenoh session for ``opts`` and close it on exit, whatever happens."""
     init_logging()
-    if opts.mode == "client":  # (read by Zenoh when its runtime starts: the process's first session)
-        os.environ.setdefault("ZENOH_RUNTIME", CLIENT_RUNTIME)
     cfg = make_config(opts)
     try:
         session = zenoh.open(cfg)

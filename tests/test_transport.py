@@ -283,46 +283,6 @@ def test_a_large_put_goes_without_shared_memory_unless_the_user_asks(tmp_path: P
     assert asked.stdout.strip() == "shm", asked.stderr
 
 
-RECEIVE_THREADS = """
-import os, sys, time
-from swarm.transport import TransportOptions, open_session, start_router
-def receivers():
-    names = (open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task"))
-    return sum(name.startswith("rx-") for name in names)
-def put_and_count(endpoint):
-    with open_session(TransportOptions(connect=(endpoint,))) as client:
-        client.put("any", b"x")  # (Zenoh starts its threads with the first link)
-        time.sleep(0.3)
-        print(receivers())
-if sys.argv[1] == "router":  # a router first, then a client of it in the same process
-    with start_router() as (_, endpoint):
-        put_and_count(endpoint)
-else:
-    put_and_count(sys.argv[1])
-"""
-
-
-def _receive_threads(where: str, env: dict[str, str] | None = None) -> int:
-    import os
-    import subprocess
-
-    full = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"} | (env or {})
-    done = subprocess.run([sys.executable, "-c", RECEIVE_THREADS, where], capture_output=True, text=True,
-                          timeout=60, env=full)
-    assert done.returncode == 0, done.stderr
-    return int(done.stdout.strip())
-
-
-@pytest.mark.e2e
-def test_a_client_receives_on_one_thread_a_router_on_two(router: tuple[zenoh.Session, str]) -> None:
-    """Real processes: an emulator process (a client: one link) runs Zenoh's receive pool on one
-    thread, a router's process keeps Zenoh's two, and a user's ZENOH_RUNTIME wins over both."""
-    _, endpoint = router
-    assert _receive_threads(endpoint) == 1
-    assert _receive_threads("router") == 2
-    assert _receive_threads(endpoint, {"ZENOH_RUNTIME": "(rx: (worker_threads: 3))"}) == 3
-
-
 # --------------------------------------------------------------------------
 # Live sessions
 
