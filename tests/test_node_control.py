@@ -60,3 +60,39 @@ def test_a_forged_start_or_stop_is_refused_and_the_real_start_still_counts(node:
     assert sum(node.malformed.values()) == 3, node.malformed
     node._on_control(M.StopMsg("launcher", 1, 0.0), key)
     assert node.stopping.is_set() and node.stop_reason == "launcher said stop"
+
+
+class FakeTime:
+    """``time`` for Node's sleep: ``sleep`` moves a fake monotonic clock; a stop can come during one."""
+
+    def __init__(self, node: Node, stop_after: int | None = None) -> None:
+        self.t, self.slept, self.node, self.stop_after = 100.0, [], node, stop_after
+
+    def monotonic(self) -> float:
+        return self.t
+
+    def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.t += seconds
+        if self.stop_after is not None and len(self.slept) == self.stop_after:
+            self.node.stop("told to")
+
+
+def test_a_wall_clock_sleep_is_one_time_sleep_for_a_tick_and_sees_a_stop_within_a_slice(
+    node: Node, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import swarm.node as node_module
+
+    fake = FakeTime(node)
+    monkeypatch.setattr(node_module, "time", fake)
+    node._sleep(0.02)  # a tick's period: one call
+    assert fake.slept == pytest.approx([0.02])
+    fake.slept.clear()
+    node._sleep(0.12)  # longer: in slices, the last the rest
+    assert fake.slept == pytest.approx([node_module.SLEEP_SLICE, node_module.SLEEP_SLICE, 0.02])
+    stopped = FakeTime(node, stop_after=2)
+    monkeypatch.setattr(node_module, "time", stopped)
+    node._sleep(10.0)  # told to stop during its second slice: it returns after it, not after 10 s
+    assert stopped.slept == pytest.approx([node_module.SLEEP_SLICE] * 2) and node.stopping.is_set()
+    node._sleep(1.0)  # stopped: no sleep at all
+    assert len(stopped.slept) == 2
