@@ -85,7 +85,7 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
              extra: Sequence[str] = ()) -> dict[str, Any]:
     """One ``swarm run``, and its figures. Its processes are left alone while they tick: reading
     every process's memory twice a second (and its PSS every 5 s, walking its page tables) put
-    15-40 % on the relay's p50 and 40-70 % on its p99 at n = 30, which the floor, not watched,
+    10-30 % on the relay's p50 and 40-70 % on its p99 at n = 30, which the floor, not watched,
     did not pay. Their memory is read once, after the last tick (``MEMORY_AFTER``), while they
     wait for the world's end of input; the launcher's CPU, one small read, every half second."""
     out = workdir / cfg.name
@@ -97,13 +97,16 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
     for s in cfg.sets():
         cmd += ["--set", s]
     launcher = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
-    memory: dict[str, list[tuple[float, float, float]]] = {}  # role -> (RSS, PSS, USS) MiB per process
+    memory: dict[str, list[tuple[float, float, float]]] | None = None  # role -> (RSS, PSS, USS) MiB per process
     launcher_cpu = 0.0
     read_memory_at: float | None = None  # wall time
     try:
         parent = psutil.Process(launcher.pid)
         while launcher.poll() is None:
-            time.sleep(0.05 if read_memory_at is not None else 0.5)
+            if read_memory_at is not None and memory is None:  # (wake when the memory is due, not on the half second)
+                time.sleep(min(0.5, max(0.0, read_memory_at - time.time())))
+            else:
+                time.sleep(0.5)
             try:
                 t = parent.cpu_times()
                 launcher_cpu = t.user + t.system
@@ -113,7 +116,7 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
                 epoch = _epoch(out)
                 if epoch is not None:
                     read_memory_at = epoch + (duration + MEMORY_AFTER) / scale
-            elif not memory and time.time() >= read_memory_at:
+            elif memory is None and time.time() >= read_memory_at:
                 memory = _memory(parent)
         _, err = launcher.communicate(timeout=60)
     finally:
@@ -122,7 +125,7 @@ def run_once(cfg: Config, duration: float, delay: float, workdir: Path, *, scale
             launcher.wait()
     if launcher.returncode != 0:
         raise RuntimeError(f"swarm run ({cfg.name}) exited {launcher.returncode}: {err.decode()[-2000:]}")
-    return summarise(out, cfg, duration, delay, memory, launcher_cpu)
+    return summarise(out, cfg, duration, delay, memory or {}, launcher_cpu)
 
 
 def _epoch(out: Path) -> float | None:
