@@ -9,9 +9,9 @@ recipient carrying every copy due to it then, on ``deliver/<j>/phi`` (or
 ``deliver/<j>/target``).
 
 One thread does the work. Zenoh's callbacks only hand the payload bytes to a
-queue; the loop takes every message waiting at once, stamps them with one
-receive time, relays them, and publishes what is due, then sleeps until the
-next copy or input. So a burst of ticks costs one pass, and their copies to
+queue, each with the time the world heard it; the loop takes every message
+waiting at once, relays each from the time it was heard, and publishes what
+is due, then sleeps until the next copy or input. So a burst of ticks costs one pass, and their copies to
 one agent, due together, go out in one put.
 
 ``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
