@@ -12,6 +12,15 @@ ideal simulator calls it with every agent.  An emulated agent is a batch of
 :class:`LawOutput`) compute that batch's numbers bit for bit, without numpy's
 small-array overhead; :func:`control` is the validating one-agent call.
 
+That is exact by construction: :func:`control_batch` is written in
+element-wise operations alone.  Its dot products, its cross product and its
+sums over the neighbour slots are spelled out, added left to right, where a
+matrix product, an ``einsum`` or ``sum`` would leave the order (and a fused
+multiply-add) to numpy's kernels for the CPU at hand.  IEEE-754 rounds each
+``+ - * /`` and ``sqrt`` the same in numpy and in Python, so the agent's
+Python floats give the batch's bits; the barrier's logarithm is numpy's on
+both sides.
+
 Notation (paper, section 4)::
 
     p_it      = p_i - p_t
@@ -61,13 +70,8 @@ from swarm.config import NonNegative, Positive, Real, Vec3, check_fields
 
 Array = NDArray[np.float64]
 
-try:  # np.einsum(..., optimize=False) is exactly this call, without its Python wrapper
-    from numpy._core.multiarray import c_einsum as _einsum
-except ImportError:  # pragma: no cover - numpy < 2
-    _einsum = np.einsum
 _F64 = np.dtype(np.float64)
 _BOOL = np.dtype(np.bool_)
-_add_reduce = np.add.reduce
 
 
 class LawInputError(ValueError):
@@ -146,7 +150,6 @@ class LawParams:
     axis_eps: float = 1e-9
     _axis_fallback: Array = field(init=False, repr=False, compare=False)
     _alpha: Array = field(init=False, repr=False, compare=False)
-    _cross_t: Array = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         check_fields(self, _LAW_LABELS, error=LawInputError)  # the types above; an int becomes a float
@@ -157,9 +160,6 @@ class LawParams:
         object.__setattr__(self, "alpha", tuple(float(v) for v in a))
         object.__setattr__(self, "_axis_fallback", _orthogonal_unit(a))
         object.__setattr__(self, "_alpha", a)
-        # alpha x v = Omega(alpha) v; rows of phi times Omega^T give alpha x phi_i (hot path: no np.cross).
-        omega = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
-        object.__setattr__(self, "_cross_t", omega.T.copy())
 
     @property
     def alpha_vec(self) -> Array:
@@ -247,11 +247,12 @@ def bearing(p: ArrayLike, target_p: ArrayLike, params: LawParams) -> tuple[Array
     Returns ``(phi, radial, plane, on_axis)``: ``radial = ||P_alpha p_it||`` and
     ``plane = alpha^T p_it``.
     """
-    a = params._alpha
+    a0, a1, a2 = params.alpha
     pit = np.atleast_2d(np.asarray(p, dtype=float)) - np.asarray(target_p, dtype=float)
-    plane = pit @ a
-    proj = pit - plane[:, None] * a
-    radial = np.sqrt(np.einsum("ij,ij->i", proj, proj))
+    plane = pit[:, 0] * a0 + pit[:, 1] * a1 + pit[:, 2] * a2  # (x, y, z in order: see the module doc)
+    proj = pit - plane[:, None] * params._alpha
+    q0, q1, q2 = proj[:, 0], proj[:, 1], proj[:, 2]
+    radial = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
     on_axis = radial <= params.axis_eps
     if on_axis.any():
         phi = np.where(on_axis[:, None], params._axis_fallback, proj / np.where(on_axis, 1.0, radial)[:, None])
@@ -305,6 +306,27 @@ def control_all(
     return _evaluate(own, target_v, own[0][None, :, :], adjacency, params, diagnostics=False)  # type: ignore[return-value]
 
 
+def cross_alpha(phi: Array, alpha: tuple[float, float, float]) -> Array:
+    """alpha x phi_i for each row of ``phi`` (n, 3), component by component (np.cross is slow on
+    small arrays, and a matrix product's order is its kernel's)."""
+    a0, a1, a2 = alpha
+    f0, f1, f2 = phi[:, 0], phi[:, 1], phi[:, 2]
+    return np.stack((a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0), axis=1)
+
+
+def dot3(a: Array, b: Array) -> Array:
+    """The dot products of the last axes (length 3) of ``a`` and ``b``, x + y + z in that order."""
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1] + a[..., 2] * b[..., 2]
+
+
+def slot_sums(a: Array) -> Array:
+    """Each row of ``a`` (n, m) summed left to right, as a loop adds (an empty row: 0.0).
+    ``np.add.accumulate`` is that loop; ``sum`` adds pairwise, in blocks its kernel chooses."""
+    if a.shape[1] == 0:
+        return np.zeros(a.shape[0])
+    return np.add.accumulate(a, axis=1)[:, -1]
+
+
 def all_neighbours(p: Array, target_p: Array, params: LawParams) -> Array:
     """Every agent's own phi^alpha as each other agent's neighbour slots, (n, n, 3)."""
     phi = bearing(p, target_p, params)[0]
@@ -322,14 +344,14 @@ def _evaluate(
 ) -> LawOutput | Array:
     a = params._alpha
     phi, radial, plane, on_axis = own
-    # alpha x phi_i^alpha: unit, orthogonal to alpha and phi (np.cross is slow on small arrays).
-    tangent = phi @ params._cross_t
+    # alpha x phi_i^alpha: unit, orthogonal to alpha and phi.
+    tangent = cross_alpha(phi, params.alpha)
     diff = phi[:, None, :] - neighbour_phi  # (n, m, 3)
-    x = np.einsum("ijk,ijk->ij", diff, diff)
+    x = dot3(diff, diff)
     slope, saturated = params.barrier.slope(x)
     # Masked slots count zero (a multiply, not np.where: this is the simulator's inner loop).
-    gamma = slope * np.einsum("ik,ijk->ij", tangent, diff) * mask
-    gamma_sum = gamma.sum(axis=1)
+    gamma = slope * dot3(tangent[:, None, :], diff) * mask
+    gamma_sum = slot_sums(gamma)
 
     if not diagnostics and params.u_max is None:
         # The same sum as below, with the two tangential terms gathered.
@@ -349,7 +371,7 @@ def _evaluate(
 
     limited = np.zeros(len(phi), dtype=bool)
     if params.u_max is not None:
-        speed = np.sqrt(np.einsum("ij,ij->i", u, u))
+        speed = np.sqrt(dot3(u, u))
         limited = speed > params.u_max
         if limited.any():
             u = np.where(limited[:, None], u * (params.u_max / np.where(limited, speed, 1.0))[:, None], u)
@@ -367,7 +389,7 @@ def _evaluate(
         plane_error=plane,
         V1=0.5 * plane**2,
         V2=0.5 * (radial - params.rho) ** 2,
-        V3=0.5 * np.where(mask, params.barrier.value(x), 0.0).sum(axis=1),
+        V3=0.5 * slot_sums(np.where(mask, params.barrier.value(x), 0.0)),
         gamma=gamma,
         pseudo=np.where(mask, np.sqrt(x), 0.0),
         violation=mask & (x <= params.barrier.delta**2),
@@ -484,11 +506,9 @@ def agent_law(
         control_batch(p[None], target_p, target_v, neighbour_phi[None], np.ones((1, m), bool), params)
 
     (what an emulated agent used to call), in a fraction of the time: the
-    element-wise arithmetic of the 1-agent batch is done on Python floats
-    (IEEE-754 ``+ - * /`` and sqrt round exactly as numpy's), while every
-    reduction (the dot products, einsums and sums, whose summation order
-    belongs to numpy and its BLAS) and the barrier's logarithm still run in
-    numpy's own kernels, on arrays of the batch's shapes and layout.
+    batch's arithmetic, element-wise by construction (see the module doc), is
+    done on Python floats, whose ``+ - * /`` and sqrt round exactly as numpy's;
+    the barrier's logarithm alone runs in numpy.
 
     The fast path takes ``p``, ``target_p`` and ``target_v`` as float64 arrays
     of shape (3,) or lists/tuples of 3 Python floats, ``neighbour_phi`` as a
@@ -596,47 +616,37 @@ def agent_bearing(p: Array | Sequence[float], target_p: Array | Sequence[float],
     pp, tp = _fast_vec3(p), _fast_vec3(target_p)
     if pp is None or tp is None or not math.isfinite(pp[0] + pp[1] + pp[2] + tp[0] + tp[1] + tp[2]):
         return agent_law(p, target_p, (0.0, 0.0, 0.0), [], params).phi_array  # validates, or the slow path
-    return _bearing_one(pp, tp, params)[4][0]
+    return _bearing_one(pp, tp, params)[4]
 
 
 def _bearing_one(p: _Vec, tp: _Vec, params: LawParams) -> tuple[float, float, bool, _Vec, Array]:
-    """:func:`bearing` for one agent on Python floats: (plane, radial, on_axis, phi, phi as (1, 3))."""
-    a0, a1, a2 = params.alpha  # the floats of params._alpha
-    # bearing: pit = p - target_p; plane = pit @ alpha; proj = pit - plane alpha;
-    # radial = sqrt(einsum(proj, proj)); phi = proj / radial, or the fallback on the axis
+    """:func:`bearing` for one agent on Python floats: (plane, radial, on_axis, phi, phi as (3,))."""
+    a0, a1, a2 = params.alpha
     x0, x1, x2 = p[0] - tp[0], p[1] - tp[1], p[2] - tp[2]
-    plane = float((np.array([[x0, x1, x2]]) @ params._alpha)[0])
+    plane = x0 * a0 + x1 * a1 + x2 * a2
     q0, q1, q2 = x0 - plane * a0, x1 - plane * a1, x2 - plane * a2
-    proj = np.array([[q0, q1, q2]])
-    radial = math.sqrt(_einsum("ij,ij->i", proj, proj)[0])
+    radial = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
     on_axis = radial <= params.axis_eps
     if on_axis:
-        phi_arr = params._axis_fallback[None, :].copy()
-        f0, f1, f2 = params._axis_fallback.tolist()
+        phi_arr = params._axis_fallback.copy()
+        f0, f1, f2 = phi_arr.tolist()
     else:
         f0, f1, f2 = q0 / radial, q1 / radial, q2 / radial
-        phi_arr = np.array([[f0, f1, f2]])
+        phi_arr = np.array([f0, f1, f2])
     return plane, radial, on_axis, (f0, f1, f2), phi_arr
 
 
 def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -> AgentLaw:
     """:func:`bearing`, :func:`_evaluate` and :meth:`LogBarrier.slope` / ``value`` for one
-    agent and an all-true mask, written out on Python floats.
-
-    Each step names the batch expression it reproduces; element-wise expressions
-    keep their operation order, reductions and the logarithm run in numpy on
-    arrays of the batch's shapes (fresh C-contiguous (1, 3), (1, m) and
-    (1, m, 3)).  The mask drops out: a mask of ones multiplies by 1.0 and
-    selects the unmasked branch, which changes no bit.
-    """
-    a0, a1, a2 = params.alpha  # the floats of params._alpha
+    agent and an all-true mask, written out on Python floats: each step is the batch's
+    expression, in its order (the mask drops out: a mask of ones multiplies by 1.0 and selects
+    the unmasked branch, which changes no bit). The logarithm alone is numpy's."""
+    a0, a1, a2 = params.alpha
     barrier: LogBarrier = params.barrier  # type: ignore[assignment]
     plane, radial, on_axis, (f0, f1, f2), phi_arr = _bearing_one(p, tp, params)
-    # tangent = phi @ Omega(alpha)^T; diff = phi - neighbour_phi; x = einsum(diff, diff)
-    tangent = phi_arr @ params._cross_t
-    t0, t1, t2 = tangent[0].tolist()
-    m = len(nb)
+    t0, t1, t2 = a1 * f2 - a2 * f1, a2 * f0 - a0 * f2, a0 * f1 - a1 * f0  # cross_alpha
     d2 = barrier.delta**2
+    threshold = barrier.threshold
     xs: list[float] = []
     gamma: list[float] = []
     log_arg: list[float] = []
@@ -644,30 +654,30 @@ def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -
     pseudo: list[float] = []
     violation: list[bool] = []
     saturated: list[bool] = []
-    v3 = gamma_sum = 0.0  # the sums over no neighbour
-    if m:
-        diff = np.array([[[f0 - r[0], f1 - r[1], f2 - r[2]] for r in nb]])
-        xs = _einsum("ijk,ijk->ij", diff, diff)[0].tolist()
-        along = _einsum("ik,ijk->ij", tangent, diff)[0].tolist()
-        # LogBarrier.slope: -1 / (max(x, threshold) - delta^2) (``threshold if threshold > x else x``
-        # is np.maximum(x, threshold), NaN included); gamma = slope * (tangent . diff); saturated = x < threshold
-        threshold = barrier.threshold
-        below = threshold - d2
-        gamma_add, arg_add = gamma.append, log_arg.append
-        for x, s in zip(xs, along):
-            c = (threshold if threshold > x else x) - d2
-            gamma_add(-1.0 / c * s)
-            arg_add(c)
-        gamma_sum = float(_add_reduce(np.array([gamma]), 1)[0])
+    gamma_sum = v3 = 0.0  # slot_sums of no slot
+    for r in nb:
+        e0, e1, e2 = f0 - r[0], f1 - r[1], f2 - r[2]  # diff
+        x = e0 * e0 + e1 * e1 + e2 * e2  # dot3(diff, diff)
+        # LogBarrier.slope: -1 / (max(x, threshold) - delta^2); gamma = slope * dot3(tangent, diff)
+        c = (threshold if threshold > x else x) - d2
+        xs.append(x)
+        gamma.append(-1.0 / c * (t0 * e0 + t1 * e1 + t2 * e2))
+        log_arg.append(c)
+    if nb:
+        gamma_sum = gamma[0]  # slot_sums: left to right from the first slot, as np.add.accumulate
+        for g in gamma[1:]:
+            gamma_sum += g
         # LogBarrier.value: -log(max(x, threshold) - delta^2), extended by its tangent below the threshold
-        value_add, pseudo_add = value.append, pseudo.append
-        violation_add, saturated_add = violation.append, saturated.append
+        below = threshold - d2
         for x, g in zip(xs, np.log(np.array([log_arg]))[0].tolist()):
-            value_add(-g if x >= threshold else -g - (x - threshold) / below)
-            pseudo_add(math.sqrt(x))
-            violation_add(x <= d2)
-            saturated_add(x < threshold)
-        v3 = 0.5 * float(_add_reduce(np.array([value]), 1)[0])
+            value.append(-g if x >= threshold else -g - (x - threshold) / below)
+            pseudo.append(math.sqrt(x))
+            violation.append(x <= d2)
+            saturated.append(x < threshold)
+        v3 = value[0]
+        for v in value[1:]:
+            v3 += v
+        v3 = 0.5 * v3
     # u1 = (-k1 plane) alpha; u2 = (-k2 (radial - rho)) phi + (k0 radial) tangent;
     # u3 = (-k3 sum_j gamma_ij) tangent; u = u1 + u2 + u3 + target_v
     c1 = -params.k1 * plane
@@ -679,9 +689,8 @@ def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -
     u3 = [c3 * t0, c3 * t1, c3 * t2]
     u = [u1[0] + u2[0] + u3[0] + tv[0], u1[1] + u2[1] + u3[1] + tv[1], u1[2] + u2[2] + u3[2] + tv[2]]
     limited = False
-    if params.u_max is not None:  # speed = sqrt(einsum(u, u)); u * (u_max / speed) where limited
-        ua = np.array([u])
-        speed = math.sqrt(_einsum("ij,ij->i", ua, ua)[0])
+    if params.u_max is not None:  # speed = sqrt(dot3(u, u)); u * (u_max / speed) where limited
+        speed = math.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
         limited = speed > params.u_max
         if limited:
             scale = params.u_max / speed
@@ -690,7 +699,7 @@ def _agent_law(p: _Vec, tp: _Vec, tv: _Vec, nb: list[_Vec], params: LawParams) -
     # V1 = 0.5 plane**2, V2 = 0.5 (radial - rho)**2: numpy squares as x * x.
     return AgentLaw(
         u, u1, u2, u3, [tv[0], tv[1], tv[2]], [f0, f1, f2], radial, plane, 0.5 * (plane * plane), 0.5 * (e * e), v3,
-        gamma, pseudo, violation, saturated, on_axis, limited, phi_arr[0],
+        gamma, pseudo, violation, saturated, on_axis, limited, phi_arr,
     )
 
 
