@@ -1,10 +1,10 @@
 """The agent process: Zenoh in and out around :class:`agent.controller.AgentCore`.
 
-Receives on ``deliver/<i>/phi`` (neighbours' phi^alpha, relayed by the world
-in batches: every copy due at one instant in one payload) and
-``deliver/<i>/target``. Both wait in Zenoh's own queues and are taken in at
-each tick, as a sampled controller reads its inputs: no thread wakes per
-message, and a copy's receive time is when the tick took it in. Every
+Receives on ``deliver/<i>`` what the world relays to it: neighbours' phi^alpha
+and the target's state, in batches (every copy due at one instant in one
+payload). They wait in Zenoh's own queue and are taken in at each tick, as a
+sampled controller reads its inputs: no thread wakes per message, and a
+copy's receive time is when the tick took it in. Every
 control tick the agent publishes one message on
 ``agent/<i>/tick``, its pose (for the world's range check) with its phi^alpha
 (which alone the world forwards), and writes one ``tick`` record.
@@ -97,33 +97,39 @@ class AgentProcess:
 
     def _setup(self) -> None:
         node, i = self.node, cast(int, self.node.ident)  # an agent's ident is its int id
-        if node.virtual:  # one ordered stream: copies of both kinds, then the grant to act on them
-            node.subscribe_raw(node.keys.phi_in(i), self._on_input)
+        # One ordered stream: copies of both kinds (in virtual time then the grant to act on them).
+        if node.virtual:
+            node.subscribe_raw(node.keys.deliver(i), self._on_input)
         else:
-            self.phi_sub = node.subscribe_polled(node.keys.phi_in(i))
-            self.target_sub = node.subscribe_polled(node.keys.target_in(i))
+            self.input_sub = node.subscribe_polled(node.keys.deliver(i))
         node.watch_liveliness(node.keys.alive("world", "world"), self._on_world_token)
         self.tick_pub = node.publisher(node.keys.tick_out(i))
         node.serve_faults(f"agent/{i}", self._on_fault, C.CLIENT_OPS)
 
     def _take_input(self) -> bool:
         """Take in every copy waiting; True if the world's end of input was among them (its
-        ``stop`` on the phi key follows its last copy: one link, in order). What cannot be a
+        ``stop`` on its delivery key follows its last copy: one link, in order). What cannot be a
         target state or a neighbour's phi^alpha is refused (AgentCore.check_*). The receive time
         is read after the take, so that it is never before a copy arrived, however long the
         process was held off the CPU in between."""
         before = self.node.now()
         core = self.core
-        targets = self.node.take_batches(self.target_sub, ("target",), lambda m: core.check_target(m, before))
-        phis = self.node.take_batches(self.phi_sub, ("phi", "stop"),
-                                      lambda m: core.check_phi(m, before) if m.kind == "phi" else None)
+
+        def check(m: M.Message) -> str | None:
+            kind = m.kind
+            if kind == "phi":
+                return core.check_phi(m, before)  # type: ignore[arg-type]
+            return core.check_target(m, before) if kind == "target" else None  # type: ignore[arg-type]
+
+        taken = self.node.take_batches(self.input_sub, ("phi", "target", "stop"), check)
         now = self.node.now()
-        for msg in targets:
-            core.on_target(msg, now)
         ended = False
-        for msg in phis:
-            if msg.kind == "phi":
+        for msg in taken:
+            kind = msg.kind
+            if kind == "phi":
                 core.on_phi(msg, now)
+            elif kind == "target":
+                core.on_target(msg, now)
             else:
                 ended = True
         return ended

@@ -4,7 +4,7 @@ Two measurements, each interleaved (with, without, with, ...) so that the machin
 both alike, and reported as medians over the rounds with the ratio:
 
 * ``zenoh``: the relay path in Zenoh alone. A ping process logged in as ``agent-1`` puts on its tick
-  key, a pong process logged in as ``world`` hears it and puts it back on ``deliver/1/phi``, through a
+  key, a pong process logged in as ``world`` hears it and puts it back on ``deliver/1``, through a
   router in this process; one-way latency is half the round trip (as benchmarks/zenoh_floor.py).
   "with": the run's access-control list for ``--n`` agents (its real size) and logins; "without": an
   open router.
@@ -54,7 +54,7 @@ def _role(role: str, endpoint: str, run: Path | None, samples: int, warmup: int)
     signal.signal(signal.SIGTERM, on_term)
     with open_session(opts) as session:
         if role == "pong":
-            pub = session.declare_publisher(keys.phi_in(1))
+            pub = session.declare_publisher(keys.deliver(1))
             held = [session.declare_subscriber(keys.tick_out_all, lambda s: pub.put(s.payload)),
                     session.liveliness().declare_token(keys.alive("world", "world"))]  # (kept: dropped is undeclared)
             threading.Event().wait()
@@ -73,7 +73,7 @@ def _role(role: str, endpoint: str, run: Path | None, samples: int, warmup: int)
                 arrived[int.from_bytes(sample.payload.to_bytes()[:8], "little")] = now
                 cond.notify_all()
 
-        replies = session.declare_subscriber(keys.phi_in(1), on_reply)
+        replies = session.declare_subscriber(keys.deliver(1), on_reply)
         pub = session.declare_publisher(keys.tick_out(1))
         rtts: list[int] = []
         for seq in range(1, samples + warmup + 1):

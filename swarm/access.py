@@ -153,8 +153,7 @@ def rules_of(keys: Keys, n: int) -> dict[str, list[dict[str, Any]]]:
         "world": [
             *_node(keys, "world", "world", "world", "world"),
             *_may_hear("world-in", [keys.tick_out_all, keys.target_out]),
-            _may_put("world-out", [f"{p}/deliver/*/phi", f"{p}/deliver/*/target", keys.grant_target,
-                                   keys.status_world]),
+            _may_put("world-out", [f"{p}/deliver/*", keys.grant_target, keys.status_world]),
             *_may_watch("world-tokens", [f"{p}/alive/agent/*", keys.alive("target", "target")]),
         ],
         "target": [
@@ -170,7 +169,7 @@ def rules_of(keys: Keys, n: int) -> dict[str, list[dict[str, Any]]]:
         rules[user] = [
             *_node(keys, user, "agent", i, f"agent/{i}"),
             _may_put(f"{user}-out", [keys.tick_out(i)]),
-            *_may_hear(f"{user}-in", [keys.phi_in(i), keys.target_in(i)]),
+            *_may_hear(f"{user}-in", [keys.deliver(i)]),
             *_may_watch(f"{user}-world", [keys.alive("world", "world")]),
         ]
     return rules

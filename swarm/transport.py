@@ -15,8 +15,8 @@ Key layout for one run (see :class:`Keys`)::
 
     <prefix>/agent/<i>/tick       agent i -> world: its pose and phi^alpha, once a tick
     <prefix>/target/state         target -> world
-    <prefix>/deliver/<j>/phi      world -> agent j: relayed phi messages, batched
-    <prefix>/deliver/<j>/target   world -> agent j: relayed target state
+    <prefix>/deliver/<j>          world -> agent j: relayed phi and target copies, batched
+                                  (in virtual time its grants too), then the world's stop
     <prefix>/control              launcher -> all: start / stop
     <prefix>/alive/<role>/<id>    liveliness tokens
     <prefix>/fault                queryable for fault injection
@@ -156,13 +156,11 @@ class Keys:
         return f"{self.prefix}/target/state"
 
     # world -> agents
-    def phi_in(self, j: int) -> str:
-        """Where the world delivers other agents' phi messages to agent ``j``."""
-        return f"{self.prefix}/deliver/{_check_index('agent id', j)}/phi"
-
-    def target_in(self, j: int) -> str:
-        """Where the world delivers the target state to agent ``j``."""
-        return f"{self.prefix}/deliver/{_check_index('agent id', j)}/target"
+    def deliver(self, j: int) -> str:
+        """Where the world delivers to agent ``j``: one ordered stream of the phi^alpha and
+        target copies due to it (every copy due at one instant in one put), its grants in
+        virtual time, and the world's stop behind its last copy."""
+        return f"{self.prefix}/deliver/{_check_index('agent id', j)}"
 
     @property
     def grant_target(self) -> str:

@@ -27,7 +27,7 @@ KEYS = Keys("r1")
 K = KEYS
 DATA = {  # every key a message is put on
     "tick1": K.tick_out(1), "tick2": K.tick_out(2), "target": K.target_out,
-    "phi1": K.phi_in(1), "phi2": K.phi_in(2), "tin1": K.target_in(1), "tin2": K.target_in(2),
+    "in1": K.deliver(1), "in2": K.deliver(2),
     "grant": K.grant_target, "control": K.control, "status": K.status_world,
 }
 TOKENS = {
@@ -39,11 +39,11 @@ QUERIES = {"fault": K.fault, "fault-world": K.fault_node("world"), "fault-target
 
 # What each identity may do, by the names above; anything not listed is refused.
 ALLOWED: dict[str, dict[str, set[str]]] = {
-    "agent-1": {"put": {"tick1"}, "hear": {"phi1", "tin1", "control"}, "token": {"alive-a1"},
+    "agent-1": {"put": {"tick1"}, "hear": {"in1", "control"}, "token": {"alive-a1"},
                 "watch": {"alive-launcher", "alive-world"}, "serve": {"fault-a1"}, "ask": set()},
-    "agent-2": {"put": {"tick2"}, "hear": {"phi2", "tin2", "control"}, "token": {"alive-a2"},
+    "agent-2": {"put": {"tick2"}, "hear": {"in2", "control"}, "token": {"alive-a2"},
                 "watch": {"alive-launcher", "alive-world"}, "serve": {"fault-a2"}, "ask": set()},
-    "world": {"put": {"phi1", "phi2", "tin1", "tin2", "grant", "status"},
+    "world": {"put": {"in1", "in2", "grant", "status"},
               "hear": {"tick1", "tick2", "target", "control"}, "token": {"alive-world"},
               "watch": {"alive-launcher", "alive-a1", "alive-a2", "alive-target"}, "serve": {"fault-world"},
               "ask": set()},

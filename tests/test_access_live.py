@@ -35,7 +35,7 @@ def forgeries(keys: Keys) -> list[tuple[str, bytes]]:
     return [
         # a phantom target 86 m away, and one with a huge position
         (keys.target_out, M.encode(M.TargetMsg("target", far, 1e300, (50.0, 50.0, 50.0), (0.0, 0.0, 0.0)))),
-        (keys.target_in(2), M.encode(M.TargetMsg("target", far, 1.0, (1e308, 0.0, 0.0), (0.0, 0.0, 0.0)))),
+        (keys.deliver(2), M.encode(M.TargetMsg("target", far, 1.0, (1e308, 0.0, 0.0), (0.0, 0.0, 0.0)))),
         # a start 1000 s ahead, a stop in the launcher's name and in the world's
         (keys.control, M.encode(M.StartMsg("launcher", 0, 0.0, time.time() + 1000.0, 1.0))),
         (keys.control, M.encode(M.StopMsg("launcher", 1, 0.0))),
@@ -44,9 +44,9 @@ def forgeries(keys: Keys) -> list[tuple[str, bytes]]:
         (keys.tick_out(999), M.encode(M.PoseMsg(999, 0, 0.5, (-1.0, 2.0, 0.0)))),
         (keys.tick_out(2), M.encode(M.TickMsg(2, far, 0.5, (5.0, 5.0, 5.0), (0.0, 1.0, 0.0)))),
         # deliveries only the world may make: phi from 999, a poisoning seq in agent 2's name, 1e200s
-        (keys.phi_in(2), M.encode(M.PhiMsg(999, 0, 0.5, (0.0, 1.0, 0.0)))),
-        (keys.phi_in(3), M.encode(M.PhiMsg(2, far, 0.5, (0.0, 1.0, 0.0)))),
-        (keys.phi_in(3), M.encode(M.PhiMsg(2, 3, 0.5, (0.0, 1e200, 0.0)))),
+        (keys.deliver(2), M.encode(M.PhiMsg(999, 0, 0.5, (0.0, 1.0, 0.0)))),
+        (keys.deliver(3), M.encode(M.PhiMsg(2, far, 0.5, (0.0, 1.0, 0.0)))),
+        (keys.deliver(3), M.encode(M.PhiMsg(2, 3, 0.5, (0.0, 1e200, 0.0)))),
         (keys.grant_target, M.encode(M.GrantMsg("world", 0, 1e9, "until"))),
     ]
 

@@ -54,7 +54,7 @@ def agent(tmp_path: Path) -> Iterator[AgentProcess]:
 def test_a_grant_before_the_start_message_waits_for_the_clock(agent: AgentProcess) -> None:
     """The world's first put can overtake the launcher's start: it used to raise on Zenoh's
     thread (no clock yet), so the agent never answered and the run waited for ever."""
-    key = agent.node.keys.phi_in(1)
+    key = agent.node.keys.deliver(1)
     target = M.TargetMsg(src="target", seq=0, t=0.0, p=(0.0, 0.0, 0.0), v=(2.0, 0.0, 0.0))
     agent._on_input(key, world_put(target, M.GrantMsg(src="world", seq=1, t=0.0, step="publish")))
     assert agent.tick_pub.payloads == [] and agent.failure is None  # type: ignore[attr-defined]
@@ -78,7 +78,7 @@ def test_a_failure_on_the_input_stops_the_agent_instead_of_hanging_the_run(agent
     agent.node.clock = VirtualClock()
     agent.core.move = None  # type: ignore[assignment]  # the planted bug
     grant = M.GrantMsg(src="world", seq=1, t=0.0, step="publish")
-    agent._on_input(agent.node.keys.phi_in(1), world_put(grant))
+    agent._on_input(agent.node.keys.deliver(1), world_put(grant))
     assert agent.node.stopping.is_set() and "TypeError" in str(agent.failure)
     with pytest.raises(RuntimeError, match="handling the world's input failed"):
         agent._virtual_loop()
@@ -89,7 +89,7 @@ def test_copies_are_taken_in_at_the_grant_after_them(agent: AgentProcess) -> Non
     tick with the neighbour it heard; a copy after the grant waits for the next one."""
     agent.early = None
     agent.node.clock = VirtualClock()
-    key = agent.node.keys.phi_in(1)
+    key = agent.node.keys.deliver(1)
     target = M.TargetMsg(src="target", seq=0, t=0.0, p=(0.0, 0.0, 0.0), v=(2.0, 0.0, 0.0))
     neighbour = M.PhiMsg(src=2, seq=0, t=0.0, phi=(0.0, 1.0, 0.0))
     later = M.PhiMsg(src=3, seq=0, t=0.0, phi=(0.0, 0.0, 1.0))

@@ -88,19 +88,19 @@ def world_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
 
 def agent_inputs(k: Keys, j: int) -> list[tuple[str, bytes, str]]:
     return [
-        (k.phi_in(j), RANDOM[::-1] + b"\xc1", "msgpack"),
-        (k.phi_in(j), phi(src=3 if j != 3 else 2, phi="north"), "'phi'"),
-        (k.phi_in(j), phi(src=0), "'src'"),
-        (k.phi_in(j), phi(v="1"), "schema version"),
-        (k.phi_in(j), phi(extra=True), "unexpected"),
-        (k.phi_in(j), phi(src=3 if j != 3 else 2, phi=[1e200, 0.0, 0.0]), "not a unit vector in the target plane"),
-        (k.phi_in(j), phi(src=999), "no agent 999 in this run"),
-        (k.phi_in(j), phi(src=3 if j != 3 else 2, seq=2**63), "ahead of any tick"),  # would lock out the real one
-        (k.target_in(j), target(seq=2**63, t=1e300), "ahead of the receiver's clock"),
-        (k.target_in(j), target(p=[50.0, 1e308, 50.0]), "beyond"),
-        (k.target_in(j), target(p=[math.nan, 0.0, 0.0]), "finite"),
-        (k.target_in(j), target(v=0), "schema version"),
-        (k.target_in(j), OVERSIZED, "over the limit"),
+        (k.deliver(j), RANDOM[::-1] + b"\xc1", "msgpack"),
+        (k.deliver(j), phi(src=3 if j != 3 else 2, phi="north"), "'phi'"),
+        (k.deliver(j), phi(src=0), "'src'"),
+        (k.deliver(j), phi(v="1"), "schema version"),
+        (k.deliver(j), phi(extra=True), "unexpected"),
+        (k.deliver(j), phi(src=3 if j != 3 else 2, phi=[1e200, 0.0, 0.0]), "not a unit vector in the target plane"),
+        (k.deliver(j), phi(src=999), "no agent 999 in this run"),
+        (k.deliver(j), phi(src=3 if j != 3 else 2, seq=2**63), "ahead of any tick"),  # would lock out the real one
+        (k.deliver(j), target(seq=2**63, t=1e300), "ahead of the receiver's clock"),
+        (k.deliver(j), target(p=[50.0, 1e308, 50.0]), "beyond"),
+        (k.deliver(j), target(p=[math.nan, 0.0, 0.0]), "finite"),
+        (k.deliver(j), target(v=0), "schema version"),
+        (k.deliver(j), OVERSIZED, "over the limit"),
     ]
 
 

@@ -72,8 +72,7 @@ def test_key_layout() -> None:
     assert k.tick_out(2) == "swarm/run-7/agent/2/tick"
     assert k.tick_out_all == "swarm/run-7/agent/*/tick"
     assert k.target_out == "swarm/run-7/target/state"
-    assert k.phi_in(5) == "swarm/run-7/deliver/5/phi"
-    assert k.target_in(5) == "swarm/run-7/deliver/5/target"
+    assert k.deliver(5) == "swarm/run-7/deliver/5"
     assert k.control == "swarm/run-7/control"
     assert k.alive("agent", 3) == "swarm/run-7/alive/agent/3"
     assert k.alive_all == "swarm/run-7/alive/**"
@@ -96,7 +95,7 @@ def test_key_layout() -> None:
         ("swarm/r/agent/-1/phi", "phi", None),
         ("swarm/r/agent/01/phi", "phi", None),
         ("swarm/r/agent/1/phi/extra", "phi", None),
-        ("swarm/r/deliver/1/phi", "phi", None),
+        ("swarm/r/deliver/1", "phi", None),
         ("other/r/agent/1/phi", "phi", None),
         ("", "phi", None),
     ],
@@ -352,7 +351,7 @@ def test_two_runs_never_hear_each_other() -> None:
                 sub_a.declare_subscriber(a.control, inbox_a),
                 # Run B listens to everything it could possibly be sent ...
                 sub_b.declare_subscriber(b.prefix + "/**", inbox_b),
-                sub_b.declare_subscriber(b.phi_in(1), inbox_b),
+                sub_b.declare_subscriber(b.deliver(1), inbox_b),
                 # ... and its router hears everything under swarm/**.
                 router_b.declare_subscriber("swarm/**", inbox_b),
                 sub_b.declare_subscriber("**", inbox_b),
@@ -366,7 +365,7 @@ def test_two_runs_never_hear_each_other() -> None:
             wait_for(lambda: control.matching_status, 5, what="run A's control subscriber")
             for i in range(1, 4):
                 pub_a.put(a.tick_out(i), b"tick")
-                pub_a.put(a.phi_in(i), b"phi")
+                pub_a.put(a.deliver(i), b"phi")
             pub_a.put(a.target_out, b"target")
             control.put(b"start")
             assert inbox_a.wait_for_key(a.control, 5), "run A's own control message was lost"

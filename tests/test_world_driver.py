@@ -327,7 +327,7 @@ def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
     rig.at_time(0.5)
     rig.session.put_cost = 0.125  # wall seconds per publish: 0.25 sim s late
     payload = rig.phi(2, 7, 0.375)
-    assert rig.deliveries() == [(rig.keys.phi_in(3), payload)]  # 2 hears 3 only (d = 1.5): its phi alone
+    assert rig.deliveries() == [(rig.keys.deliver(3), payload)]  # 2 hears 3 only (d = 1.5): its phi alone
     assert M.decode(payload) == M.PhiMsg(2, 7, 0.375, (0.2, 0.0, -0.1))
     assert [approx(r) for r in rig.records("sent")] == [approx(
         {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "range": [1],
@@ -350,7 +350,7 @@ def test_out_of_range_copies_are_listed_not_recorded(rig: Rig) -> None:
     rig.pose(1, -1.75, (-1.0, 2.0, 0.0))
     rig.phi(1, 1, 0.0)
     assert rig.records("sent")[1]["range"] == []
-    assert [k for k, _ in rig.deliveries()] == [rig.keys.phi_in(2), rig.keys.phi_in(3)]
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.deliver(2), rig.keys.deliver(3)]
     assert rig.records("sent")[1]["distance"] == [pytest.approx(0.5), pytest.approx(math.sqrt(0.5))]
 
 
@@ -365,7 +365,7 @@ def test_a_tick_moves_its_sender_before_its_range_is_checked(rig: Rig) -> None:
 def test_the_target_reaches_every_agent_without_range(rig: Rig) -> None:
     rig.at_time(1.0)
     payload = rig.target(4, 0.96875, p=(0.0, 2.0, 0.0))
-    assert rig.deliveries() == [(rig.keys.target_in(j), payload) for j in (1, 2, 3)]
+    assert rig.deliveries() == [(rig.keys.deliver(j), payload) for j in (1, 2, 3)]
     assert [approx(r) for r in rig.records("sent")] == [approx({
         "kind": "sent", "type": "target", "src": "target", "seq": 4, "t_sent": 0.96875, "t_recv": 1.0,
         "range": [], "dst": [1, 2, 3], "due": [1.0] * 3, "reason": [None] * 3,
@@ -386,7 +386,7 @@ def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
     assert (phi["dst"], phi["due"], phi["reason"]) == ([2], [None], ["loss"]) and phi["distance"] == [pytest.approx(D23)]
     assert (target["dst"], target["due"], target["reason"]) == ([1, 2, 3], [0.25, None, 0.25], [None, "blackout", None])
     assert target["distance"][1] == pytest.approx(math.sqrt(1.25))
-    assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(1), rig.keys.target_in(3)]
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.deliver(1), rig.keys.deliver(3)]
     assert rig.world.dropped == {"loss": 1, "blackout": 1}
     rig.phi(3, 6, 0.25)  # the status counts the drops by reason
     assert rig.world.dropped == {"loss": 2, "blackout": 1}
@@ -411,7 +411,7 @@ def test_a_duplicated_copy_keeps_its_facts_for_both_deliveries(rig: Rig) -> None
     [sent] = rig.records("sent")
     assert sent["dst"] == [3, 3] and sent["due"] == [0.5, 0.5] and sent["distance"] == [pytest.approx(D23)] * 2
     # Both copies are due at once: one put carries both, and one out record lists both.
-    assert rig.deliveries() == [(rig.keys.phi_in(3), M.encode_batch([payload, payload]))]
+    assert rig.deliveries() == [(rig.keys.deliver(3), M.encode_batch([payload, payload]))]
     assert rig.outs() == [(2, 1, 3, 0.5, 0.5), (2, 1, 3, 0.5, 0.5)]
 
 
@@ -456,7 +456,7 @@ def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None
     assert event["reason"] == "field 'src': no agent 999 in this run (its agents are 1..3)"
     assert rig.world.relay.agents == [1, 2, 3] and rig.records("sent") == []
     rig.target(0, 0.0)
-    assert [k for k, _ in rig.deliveries()] == [rig.keys.target_in(j) for j in (1, 2, 3)]
+    assert [k for k, _ in rig.deliveries()] == [rig.keys.deliver(j) for j in (1, 2, 3)]
 
 
 def test_one_pass_relays_every_message_waiting_each_at_the_time_it_was_heard(
@@ -478,14 +478,16 @@ def test_one_pass_relays_every_message_waiting_each_at_the_time_it_was_heard(
         ("target", "target", 0.25), ("phi", 2, 0.375)]
     assert [d for s in r.records("sent") for d in s["due"]] == [0.25, 0.25, 0.25, 0.375]  # (no delay here)
     assert [e["key"] for e in r.events("malformed")] == [r.keys.tick_out(1), r.keys.tick_out(999)]  # each refused alone
-    assert [k for k, _ in r.deliveries()] == [r.keys.target_in(j) for j in (1, 2, 3)] + [r.keys.phi_in(3)]
+    # One put per recipient: agent 3's carries the target's state and then the phi, in due order.
+    assert [(k, [m.kind for m in M.decode_batch(p)]) for k, p in r.deliveries()] == [
+        (r.keys.deliver(1), ["target"]), (r.keys.deliver(2), ["target"]), (r.keys.deliver(3), ["target", "phi"])]
 
 
-def test_the_world_declares_one_output_per_agent_and_kind(rig: Rig) -> None:
+def test_the_world_declares_one_output_per_agent(rig: Rig) -> None:
     assert {k for k, _ in rig.session.subscribers} == {rig.keys.tick_out_all, rig.keys.target_out}
-    assert set(rig.world.out) == {(kind, j) for kind in ("phi", "target") for j in (1, 2, 3)}
-    for (kind, j), pub in rig.world.out.items():
-        assert pub.key == (rig.keys.phi_in(j) if kind == "phi" else rig.keys.target_in(j))  # type: ignore[attr-defined]
+    assert set(rig.world.out) == {1, 2, 3}
+    for j, pub in rig.world.out.items():
+        assert pub.key == rig.keys.deliver(j)  # type: ignore[attr-defined]
         assert pub.congestion_control == zenoh.CongestionControl.BLOCK  # type: ignore[attr-defined]  # no copy dropped
     assert rig.world.status_pub.key == rig.keys.status_world  # type: ignore[attr-defined]
     # A status may be skipped rather than hold up the loop.
@@ -538,8 +540,8 @@ def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monk
     r.inbox.at(0.625, lambda: payloads.update(b=r.phi(3, 2, 0.625)))
     r.run()
     assert r.deliveries() == [
-        (r.keys.phi_in(1), payloads["a"]), (r.keys.phi_in(3), payloads["a"]),  # due at 0.75
-        (r.keys.phi_in(1), payloads["b"]), (r.keys.phi_in(2), payloads["b"]),  # due at 0.875
+        (r.keys.deliver(1), payloads["a"]), (r.keys.deliver(3), payloads["a"]),  # due at 0.75
+        (r.keys.deliver(1), payloads["b"]), (r.keys.deliver(2), payloads["b"]),  # due at 0.875
     ]
     assert r.outs() == [(2, 1, 1, 0.75, 0.75), (2, 1, 3, 0.75, 0.75), (3, 2, 1, 0.875, 0.875), (3, 2, 2, 0.875, 0.875)]
     assert [s["due"] for s in r.records("sent")] == [[0.75, 0.75], [0.875, 0.875]]
@@ -547,8 +549,9 @@ def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monk
     assert r.node.stop_reason == "duration reached"
     assert r.world.counts == {"sent": 2, "delivered": 4}
     # Last on every agent's key, behind its copies: the world's end of input (the agents drain until it).
-    last = {k: p for k, p in r.session.published if k.endswith("/phi")}
-    assert sorted(last) == [r.keys.phi_in(j) for j in (1, 2, 3)]
+    deliveries = {r.keys.deliver(j) for j in (1, 2, 3)}
+    last = {k: p for k, p in r.session.published if k in deliveries}
+    assert sorted(last) == [r.keys.deliver(j) for j in (1, 2, 3)]
     assert all(is_end(p) and (M.decode(p).src, M.decode(p).seq) == ("world", 0) for p in last.values())
 
 
@@ -559,8 +562,8 @@ def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monk
     r.run()
     # Due together at 0.75: agent 1 gets both in one put, in due (then arrival) order; one out record lists
     # the pass's copies, put by put.
-    assert r.deliveries() == [(r.keys.phi_in(1), M.encode_batch([payloads[2], payloads[3]])), (r.keys.phi_in(3), payloads[2]),
-                              (r.keys.phi_in(2), payloads[3])]
+    assert r.deliveries() == [(r.keys.deliver(1), M.encode_batch([payloads[2], payloads[3]])), (r.keys.deliver(3), payloads[2]),
+                              (r.keys.deliver(2), payloads[3])]
     assert [(o["dst"], o["src"]) for o in r.records("out")] == [([1, 1, 3, 2], [2, 3, 2, 3])]
     assert [m.src for m in M.decode_batch(r.deliveries()[0][1])] == [2, 3]  # type: ignore[union-attr]
 
@@ -575,8 +578,8 @@ def test_a_batch_is_split_at_the_batch_limit(rig: Rig, monkeypatch: pytest.Monke
     rig.phi(3, 1, 0.5)
     rig.world.until = UNTIL  # ... then publish them in one pass: four copies to agent 1, two per put
     rig.world._publish_due(0.5)
-    assert [(k, len(M.decode_batch(p))) for k, p in rig.deliveries() if k == rig.keys.phi_in(1)] == [
-        (rig.keys.phi_in(1), 2), (rig.keys.phi_in(1), 2)]
+    assert [(k, len(M.decode_batch(p))) for k, p in rig.deliveries() if k == rig.keys.deliver(1)] == [
+        (rig.keys.deliver(1), 2), (rig.keys.deliver(1), 2)]
 
 
 def test_the_loop_sleeps_until_the_next_copy_or_clear_and_never_longer_than_the_status_period(

@@ -5,8 +5,8 @@ target's state, and drives :class:`world.relay.Relay` (range cutoff d plus
 the link model of :mod:`world.link`) with the simulated clock. Each message is
 decoded once; only its phi^alpha is forwarded, encoded once for all its
 copies. When copies come due they are published in batches, one Zenoh put per
-recipient carrying every copy due to it then, on ``deliver/<j>/phi`` (or
-``deliver/<j>/target``).
+recipient carrying every copy due to it then, phi^alpha and target state alike,
+on ``deliver/<j>``.
 
 One thread does the work. Zenoh's callbacks only hand the payload bytes to a
 queue, each with the time the world heard it; the loop takes every message
@@ -112,13 +112,11 @@ class World:
 
     def _setup(self) -> None:
         node, keys, n = self.node, self.node.keys, self.node.scenario.n
-        self.out = {("phi", j): node.publisher(keys.phi_in(j)) for j in range(1, n + 1)}
+        self.out = {j: node.publisher(keys.deliver(j)) for j in range(1, n + 1)}
         if node.virtual:  # virtual time: one ordered stream per agent, and the target's horizon
             self.grant_target = node.publisher(keys.grant_target)
             for key in (f"{keys.prefix}/alive/agent/*", keys.alive("target", "target")):
                 node.watch_liveliness(key, lambda sample: self.inbox.put(token_item(sample)))
-        else:
-            self.out.update({("target", j): node.publisher(keys.target_in(j)) for j in range(1, n + 1)})
         self.status_pub = node.publisher(keys.status_world, lossless=False)  # a status may be skipped
         node.subscribe_raw(keys.tick_out_all, self._heard)
         node.subscribe_raw(keys.target_out, self._heard)
@@ -265,18 +263,18 @@ class World:
     # -- output ------------------------------------------------------------
     def _publish_due(self, now: float) -> None:
         """Publish every copy due by ``now``: one put per recipient (at most MAX_BATCH copies each),
-        in due order per recipient, and one ``out`` record per type for the pass (its time: once the
-        last put is out, so no copy's is earlier than its put's)."""
+        phi^alpha and target state together in due order, and one ``out`` record per type for the
+        pass (its time: once the last put is out, so no copy's is earlier than its put's)."""
         due = self.relay.due(min(now, self.until))  # copies due after the end stay in flight
         if not due:
             return
-        batches: dict[tuple[str, int], list[Delivery]] = {}
+        batches: dict[int, list[Delivery]] = {}
         for d in due:
-            batches.setdefault((d.kind, d.dst), []).append(d)
+            batches.setdefault(d.dst, []).append(d)
         before = time.perf_counter()
-        for (kind, dst), copies in batches.items():
+        for dst, copies in batches.items():
             for first in range(0, len(copies), M.MAX_BATCH):
-                self.out[(kind, dst)].put(M.encode_batch([d.payload for d in copies[first:first + M.MAX_BATCH]]))
+                self.out[dst].put(M.encode_batch([d.payload for d in copies[first:first + M.MAX_BATCH]]))
         self.put_wait += time.perf_counter() - before
         t_out = self.node.now()
         self.lag = t_out - due[0].time  # (the earliest due copy of the pass is the latest)
@@ -333,7 +331,7 @@ class World:
             # Behind every agent's last copy on its key (one link, in order): the end of its input.
             end = M.encode(M.StopMsg(src="world", seq=0, t=now))
             for j in range(1, self.node.scenario.n + 1):
-                self.out[("phi", j)].put(end)
+                self.out[j].put(end)
 
     @property
     def virtual(self) -> VirtualDriver:

@@ -149,7 +149,7 @@ class VirtualDriver:
             sync = self._grant(clock.t, "sync")
             self.syncing = set(self.alive)
             for i in sorted(self.syncing):
-                w.out[("phi", i)].put(sync)
+                w.out[i].put(sync)
         self._wait_for(lambda: not (self.syncing & self.alive),
                        lambda: "agents " + ", ".join(map(str, sorted(self.syncing & self.alive))) + " to be idle")
         self.held = h
@@ -232,7 +232,7 @@ class VirtualDriver:
         w = self.world
         for dst, payloads in self._outbox.items():
             for first in range(0, len(payloads), M.MAX_BATCH):
-                w.out[("phi", dst)].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
+                w.out[dst].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
         self._outbox = {}
         records, w.deferred = w.deferred, []
         for record in records or []:
