@@ -3,8 +3,9 @@
 For each configuration it runs ``swarm run`` (paper-case2's law, n agents
 placed at random, 10 s, a 20 ms link delay, time.scale 1) as a real
 subprocess, then the floor swarm (benchmarks/floor_swarm.py: the same shape,
-router and transport, none of the logic) with the same n, rate, phases and
-the copies per message the real world made. From the run's logs:
+router and transport, none of the logic) with the same n, rate, phases, the
+copies per message the real world made and the target's stream (a state at
+the scenario's ``target.rate``, relayed to every agent). From the run's logs:
 
 * CPU per agent tick: the agents' process CPU (every thread, Zenoh's too:
   the ``cpu`` of each process's start and stop events) over the ticks run;
@@ -52,6 +53,7 @@ from swarm import logfile, worldlog
 from swarm.accounting import check_run
 from swarm.data import load_run
 from swarm.logfile import iter_jsonl
+from swarm.scenario import load
 
 
 @dataclass(frozen=True)
@@ -78,6 +80,7 @@ CONFIGS = [
 ]
 
 
+TARGET_RATE = float(load("paper-case2").raw["target"]["rate"])  # what the swarm's target publishes at
 MEMORY_AFTER = 0.25  # simulated s after the last tick when the processes' memory is read (see run_once)
 
 
@@ -204,10 +207,11 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float,
     }
 
 
-def floor(cfg: Config, duration: float, fanout: float, workdir: Path) -> dict[str, Any]:
+def floor(cfg: Config, duration: float, fanout: float, workdir: Path, target_rate: float) -> dict[str, Any]:
     folder = workdir / f"{cfg.name}-floor"
     folder.mkdir()
-    return floor_swarm.run(cfg.n, cfg.rate, duration, cfg.phase, max(1, round(fanout)), folder)
+    return floor_swarm.run(cfg.n, cfg.rate, duration, cfg.phase, max(1, round(fanout)), folder,
+                           target_rate=target_rate)
 
 
 ROWS = [  # (label, key, format, lower is better)
@@ -256,6 +260,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="simulated seconds per run (default 10)")
     parser.add_argument("--delay", type=float, default=0.02, help="configured link delay in s (default 0.02)")
     parser.add_argument("--no-floor", action="store_true", help="skip the floor swarm")
+    parser.add_argument("--floor-target-rate", type=float, metavar="HZ", default=TARGET_RATE,
+                        help=f"the floor target's states per second, each relayed to every floor agent (default "
+                             f"{TARGET_RATE:g}, paper-case2's target.rate, which the swarm runs; 0: a floor without it)")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args(argv)
     configs = [c for c in CONFIGS if not args.only or c.name in args.only]
@@ -271,7 +278,7 @@ def main(argv: list[str] | None = None) -> int:
             base = None
             if not args.no_floor:
                 print(f"{cfg.name}: floor (fan-out {swarm['fanout']:.1f}) ...", file=sys.stderr, flush=True)
-                base = floor(cfg, args.duration, swarm["fanout"], Path(tmp))
+                base = floor(cfg, args.duration, swarm["fanout"], Path(tmp), args.floor_target_rate)
             results.append((swarm, base))
     print(table(results))
     if args.json:

@@ -9,9 +9,12 @@ and the same traffic:
   time.phase offset, ``--phase spread``), puts one message of a real agent's
   size on its own key, and takes every delivery in a Python callback that
   only appends the bytes;
+* a floor target puts one message of a real target state's size at
+  ``--target-rate`` Hz (the scenario's ``target.rate``; 0: no target);
 * the floor world subscribes to every agent's key and republishes each
   message at once to ``--fanout`` recipients (the next agents by id), a real
-  world's copies per message at the paper's density.
+  world's copies per message at the paper's density, and each target state
+  to every agent, as the real world relays it.
 
 No law, no decoding, no delay queue, no logs. What it costs is what Python
 and Zenoh cost for this shape on this machine: the emulator's figures are
@@ -21,8 +24,9 @@ read as ratios to it, measured in the same invocation
     python -m benchmarks.floor_swarm --n 30 --rate 50 --duration 10 [--phase spread] [--fanout 4]
 
 Prints one JSON object: CPU per agent tick, world and router CPU, ticks on
-time (started within 10 % of the period), relay latency p50/p99 (send stamp
-to the receiver's callback, wall ms), copies per second.
+time (started within 10 % of the period), relay latency p50/p99 of the
+agents' messages (send stamp to the receiver's callback, wall ms), their
+copies per second.
 """
 
 from __future__ import annotations
@@ -49,7 +53,8 @@ from swarm.transport import TransportOptions, open_session, start_router
 
 PREFIX = "floor"
 PAYLOAD = 120  # bytes: a real agent's phi message is about this size
-STAMP = struct.Struct("<iqd")  # sender, tick, wall time sent
+TARGET_PAYLOAD = 100  # bytes: a real target state's (its position and velocity)
+STAMP = struct.Struct("<iqd")  # sender (0: the target), tick, wall time sent
 
 
 def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float, phase: float, out: Path) -> None:
@@ -76,12 +81,30 @@ def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float,
         sub.undeclare()
         pub.undeclare()
         token.undeclare()
-    latencies = [t_recv - STAMP.unpack_from(b)[2] for b, t_recv in received]
+    stamps = [(STAMP.unpack_from(b), t_recv) for b, t_recv in received]
+    latencies = [t_recv - sent for (src, _, sent), t_recv in stamps if src != 0]  # (the agents' messages)
     out.write_text(json.dumps({"ticks": k, "cpu": cpu, "late": lateness, "latency": latencies}))
 
 
+def target(endpoint: str, epoch_file: Path, rate: float, duration: float) -> None:
+    """The floor target: a put of a real target state's size ``rate`` times a second."""
+    with open_session(TransportOptions(connect=(endpoint,))) as session:
+        pub = session.declare_publisher(f"{PREFIX}/target")
+        token = session.liveliness().declare_token(f"{PREFIX}/alive/target")
+        clock = SimClock(wait_epoch(epoch_file))
+        k = 0
+        while k / rate <= duration:
+            clock.sleep_until(k / rate)
+            pub.put(STAMP.pack(0, k, time.time()).ljust(TARGET_PAYLOAD, b"\0"))
+            k += 1
+        time.sleep(0.3)
+        pub.undeclare()
+        token.undeclare()
+
+
 def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float, out: Path) -> None:
-    """The floor world: every message republished at once to the next ``fanout`` agents."""
+    """The floor world: every agent's message republished at once to the next ``fanout`` agents,
+    every target state to every agent."""
     copies = 0
     out_after: list[float] = []  # wall s from each message's send stamp to its copies' publication
     lock = threading.Lock()
@@ -99,13 +122,20 @@ def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float,
                 copies += fanout
                 out_after.append(published)
 
+        def relay_target(sample: Any) -> None:
+            data = sample.payload.to_bytes()
+            for pub in pubs.values():
+                pub.put(data)
+
         sub = session.declare_subscriber(f"{PREFIX}/agent/*", relay)
+        target_sub = session.declare_subscriber(f"{PREFIX}/target", relay_target)
         token = session.liveliness().declare_token(f"{PREFIX}/alive/world")
         epoch = wait_epoch(epoch_file)
         cpu0 = time.process_time()
         time.sleep(max(0.0, epoch - time.time()) + duration + 0.5)
         cpu = time.process_time() - cpu0
         sub.undeclare()
+        target_sub.undeclare()
         token.undeclare()
         for p in pubs.values():
             p.undeclare()
@@ -125,7 +155,7 @@ def router_for(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
 
 
 def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path,
-        transport: str = "tcp") -> dict[str, Any]:
+        transport: str = "tcp", target_rate: float = 50.0) -> dict[str, Any]:
     me = [sys.executable, "-m", "benchmarks.floor_swarm"]
     fanout = min(fanout, n - 1)
     epoch_file = workdir / "epoch"
@@ -139,7 +169,9 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
             agent_cmds.append([*me, "--role", "agent", "--id", str(i), "--endpoint", endpoint, "--rate", str(rate),
                                "--duration", str(duration), "--phase-offset", str(offset),
                                "--epoch-file", str(epoch_file), "--out", str(workdir / f"agent-{i}.json")])
-        return [world_cmd, *agent_cmds]
+        target_cmd = [*me, "--role", "target", "--endpoint", endpoint, "--rate", str(target_rate),
+                      "--duration", str(duration), "--epoch-file", str(epoch_file)]
+        return [world_cmd, *([target_cmd] if target_rate > 0 else []), *agent_cmds]
 
     launched = launch(commands, workdir, transport, timeout=duration + 60)
     agents = [json.loads((workdir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
@@ -149,7 +181,8 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
     latency = np.concatenate([a["latency"] for a in agents]) * 1e3
     out_after = np.asarray(w["out_after"], dtype=float) * 1e3
     return {
-        "n": n, "rate": rate, "phase": phase, "fanout": fanout, "duration": duration, "transport": transport,
+        "n": n, "rate": rate, "target_rate": target_rate, "phase": phase, "fanout": fanout, "duration": duration,
+        "transport": transport,
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
         "agents_cores": sum(a["cpu"] for a in agents) / duration,
         "world_cores": w["cpu"] / duration,
@@ -234,9 +267,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
     parser.add_argument("--phase", choices=["aligned", "spread"], default="aligned", help="tick phases (default aligned)")
     parser.add_argument("--fanout", type=int, default=4, help="copies the world makes of each message (default 4)")
+    parser.add_argument("--target-rate", type=float, default=50.0,
+                        help="target states per second, each relayed to every agent (default 50, the scenarios'; 0: none)")
     parser.add_argument("--transport", choices=["tcp", "unixsock"], default="tcp",
                         help="the router's link to the processes: TCP loopback (as swarm run) or a Unix socket")
-    parser.add_argument("--role", choices=["agent", "world"], help=argparse.SUPPRESS)
+    parser.add_argument("--role", choices=["agent", "world", "target"], help=argparse.SUPPRESS)
     parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
     parser.add_argument("--phase-offset", type=float, default=0.0, help=argparse.SUPPRESS)
@@ -249,10 +284,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.role == "world":
         world(args.n, args.endpoint, args.fanout, args.epoch_file, args.duration, args.out)
         return 0
+    if args.role == "target":
+        target(args.endpoint, args.epoch_file, args.rate, args.duration)
+        return 0
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp), args.transport)))
+        print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp), args.transport,
+                             args.target_rate)))
     return 0
 
 
