@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from swarm.messages import MalformedMessage, PhiMsg, TargetMsg, encode
 from world.link import LinkModel, LinkParams
@@ -292,3 +294,33 @@ def test_positions_follow_the_latest_pose_row_by_row() -> None:
     relay.update_pose(2, (9.0, 0.0, 0.0), 0.1)  # older than the one held: ignored
     assert relay.agents == [1, 2]
     assert relay.positions.tolist() == [[1.0, 0.0, 0.0], [2.5, 0.0, 0.0]]
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.integers(1, 4), st.floats(0.0, 0.05), st.booleans()), min_size=1, max_size=60),
+       st.sampled_from([0.0, 0.02]), st.booleans(), st.integers(0, 3))
+def test_the_queue_hands_out_copies_by_time_then_in_the_order_scheduled(
+    steps: list[tuple[int, float, bool]], jitter: float, reorder: bool, seed: int
+) -> None:
+    """Against a model queue (a list, stably sorted by delivery time when asked): sends at
+    non-decreasing times from any agent, with or without jitter and duplicates, interleaved with
+    ``due`` at random times; ``in_flight`` and ``next_time`` say what is left."""
+    relay = make_relay(d=10.0, seed=seed, delay=0.01, jitter=jitter, reorder=reorder, duplicate=0.3)
+    for j in range(1, 5):
+        relay.update_pose(j, (0.1 * j, 0.0, 0.0), 0.0)
+    model: list[tuple[float, int, int, int]] = []  # (time, src, dst, seq), in the order scheduled
+    now = 0.0
+    for k, (src, advance, pop) in enumerate(steps):
+        now += advance
+        copies = relay.phi_copies(src, phi(src, seq=k, t=now), now, seq=k)
+        model += [(due, src, dst, k) for dst, due in zip(copies.dst, copies.due) if due is not None]
+        if pop:
+            model.sort(key=lambda c: c[0])  # (stable: equal times stay in the order scheduled)
+            expected = [c for c in model if c[0] <= now + 0.01]
+            model = [c for c in model if c[0] > now + 0.01]
+            assert [(d.time, d.src, d.dst, d.seq) for d in relay.due(now + 0.01)] == expected
+    model.sort(key=lambda c: c[0])
+    left = relay.in_flight()
+    assert [(d.time, d.src, d.dst, d.seq) for d in left] == model
+    assert relay.next_time() == (model[0][0] if model else None)
+    assert relay.due(math.inf) == left and relay.in_flight() == [] and relay.next_time() is None
