@@ -35,7 +35,7 @@ Randomness comes only from the ``numpy.random.Generator`` given to
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Annotated, Final, Literal, TypeAlias
 
@@ -386,6 +386,34 @@ class LinkModel:
         return resolved
 
     # -- one copy on one link ----------------------------------------------
+
+    def transmit_all(
+        self, i: Node, receivers: Sequence[int], distances: Sequence[float], send_time: float
+    ) -> list[list[float] | DropReason]:
+        """:meth:`transmit` of one message to each receiver in order, in one call: the same fates,
+        the same draws, the same state. A link whose only impairment is its delay (the common
+        case: no fault on it) takes a short path that makes no draw, as :meth:`transmit` would not."""
+        cache, states = self._cache, self._state
+        out: list[list[float] | DropReason] = []
+        for j, distance in zip(receivers, distances):
+            key = (i, j)
+            p = cache.get(key) or self.params(i, j)
+            if (p.jitter == 0.0 and p.loss == 0.0 and p.duplicate == 0.0 and p.rate_limit == 0.0
+                    and p.ge_p_gb == 0.0 and p.range_loss != "log_distance"):
+                st = states.get(key)
+                if st is None:
+                    st = states[key] = _LinkState()
+                st.tokens, st.ge_bad = None, False  # (as transmit leaves a link with neither in use)
+                t = send_time + p.delay  # (_delivery_time without jitter)
+                last = st.last_delivery
+                if t < last and not p.reorder:
+                    t = last
+                if t > last:
+                    st.last_delivery = t
+                out.append([t])
+            else:
+                out.append(self.transmit(i, j, distance, send_time))
+        return out
 
     def transmit(self, i: Node, j: int, distance: float, send_time: float) -> list[float] | DropReason:
         """Decide the fate of one copy sent on the directed link ``i -> j``.

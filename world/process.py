@@ -279,12 +279,15 @@ class World:
         t_out = self.node.now()
         self.lag = t_out - due[0].time  # (the earliest due copy of the pass is the latest)
         self.counts["delivered"] += len(due)
-        for kind in ("phi", "target"):
-            published = [d for copies in batches.values() for d in copies if d.kind == kind]
-            if published:
-                self.write({"kind": "out", "type": kind, "t": t_out, "dst": [d.dst for d in published],
-                            "src": [d.src for d in published], "seq": [d.seq for d in published],
-                            "due": [d.time for d in published]})
+        published: dict[str, list[Delivery]] = {"phi": [], "target": []}  # by kind, in the order put
+        for copies in batches.values():
+            for d in copies:
+                published[d.kind].append(d)
+        for kind, out in published.items():
+            if out:
+                due_col, _, src_col, dst_col, seq_col, _, _ = zip(*out)  # (Delivery's fields, as columns)
+                self.write({"kind": "out", "type": kind, "t": t_out, "dst": list(dst_col), "src": list(src_col),
+                            "seq": list(seq_col), "due": list(due_col)})
 
     def _log_in_flight(self, now: float) -> None:
         """What was still queued when the world stopped: one ``in_flight`` record per kind."""

@@ -164,10 +164,11 @@ class Relay:
         self._xyz = np.zeros((0, 3))
         self._points: list[Point] = []  # the same rows as Python floats (the range row of a small swarm)
         self.known_version = 0  # bumped whenever the set of known agents changes (the world logs it then)
-        # (delivery time, insertion counter, delivery): the counter keeps
-        # equal times in insertion order, hence FIFO per link.
-        self._heap: list[tuple[float, int, Delivery]] = []
-        self._counter = 0
+        # The queue: the copies due at each time, in the order they were scheduled (FIFO per link),
+        # and a heap of those times. A message's copies share one delivery time unless the link
+        # model jitters it, so a copy costs a list append, and a heap push only for a new time.
+        self._due_at: dict[float, list[Delivery]] = {}
+        self._times: list[float] = []
         # Faults that cut links outright (partitions, target blackout): blocked(src, dst)
         # returns the drop reason, or None to let the copy through to the link model.
         self.blocked: Callable[[Node, int], str | None] | None = None
@@ -245,21 +246,45 @@ class Relay:
     # -- sending -------------------------------------------------------------
 
     def _schedule(
-        self, kind: Kind, src: Node, dst: int, seq: int, send_time: float,
-        distance: float, payload: bytes, copies: Copies,
+        self, kind: Kind, src: Node, receivers: list[int], distances: list[float], seq: int, send_time: float,
+        payload: bytes, copies: Copies,
     ) -> None:
-        cut = self.blocked(src, dst) if self.blocked is not None else None
-        fate = cut if cut is not None else self.link_model.transmit(src, dst, distance, send_time)
-        if isinstance(fate, str):
-            copies.add(dst, None, fate, distance)
-            return
-        for time in fate:  # (per copy, on the world's hot path: the tuple made directly, the columns appended inline)
-            heapq.heappush(self._heap, (time, self._counter, _new(Delivery, (time, kind, src, dst, seq, send_time, payload))))
-            self._counter += 1
-            copies.dst.append(dst)
-            copies.due.append(time)
-            copies.reason.append(None)
-            copies.distance.append(distance)
+        """Decide the copies of one message to ``receivers`` (in order: the order of the seeded
+        draws) and queue those that go: a fault's cut first, then the link model."""
+        blocked, model = self.blocked, self.link_model
+        fates: Sequence[list[float] | str | None]
+        if blocked is None:  # (no partition, no blackout: the common case)
+            fates = model.transmit_all(src, receivers, distances, send_time)
+        else:
+            cut: list[list[float] | str | None] = [blocked(src, j) for j in receivers]
+            open_ = [r for r, why in enumerate(cut) if why is None]
+            if open_:
+                decided = model.transmit_all(src, [receivers[r] for r in open_], [distances[r] for r in open_], send_time)
+                for r, decided_fate in zip(open_, decided):
+                    cut[r] = decided_fate
+            fates = cut
+        due_at, times = self._due_at, self._times
+        add_dst, add_due, add_reason, add_distance = (
+            copies.dst.append, copies.due.append, copies.reason.append, copies.distance.append)
+        for dst, distance, fate in zip(receivers, distances, fates):
+            if isinstance(fate, str):
+                add_dst(dst)
+                add_due(None)
+                add_reason(fate)
+                add_distance(distance)
+                continue
+            for time in fate:  # type: ignore[union-attr]  # (the tuple made directly, the columns appended inline)
+                delivery = _new(Delivery, (time, kind, src, dst, seq, send_time, payload))
+                queued = due_at.get(time)
+                if queued is None:
+                    due_at[time] = [delivery]
+                    heapq.heappush(times, time)
+                else:
+                    queued.append(delivery)
+                add_dst(dst)
+                add_due(time)
+                add_reason(None)
+                add_distance(distance)
 
     def phi_copies(
         self, src: int, payload: bytes, send_time: float, *, seq: int,
@@ -280,8 +305,8 @@ class Relay:
             return copies
         p_src, poses = held[0], self._poses
         heard = self.within(src) if reach is None else sorted(j for j in reach if j != src and j in poses)
-        for j in heard:  # in receiver order: the order of the seeded draws
-            self._schedule("phi", src, j, seq, send_time, math.dist(p_src, poses[j][0]), payload, copies)
+        dist = math.dist
+        self._schedule("phi", src, heard, [dist(p_src, poses[j][0]) for j in heard], seq, send_time, payload, copies)
         return copies
 
     def send_phi(
@@ -346,9 +371,9 @@ class Relay:
         (no range cutoff; the distance recorded, and given to the link's ``range_loss``, is from the
         target to the agent): the fate of each copy."""
         p_t = (float(p[0]), float(p[1]), float(p[2]))
-        copies = Copies()
-        for j in self._ids:
-            self._schedule("target", "target", j, seq, send_time, math.dist(p_t, self._poses[j][0]), payload, copies)
+        copies, dist = Copies(), math.dist
+        self._schedule("target", "target", self._ids, [dist(p_t, point) for point in self._points], seq, send_time,
+                       payload, copies)
         return copies
 
     def send_target(
@@ -385,17 +410,17 @@ class Relay:
     # -- receiving -----------------------------------------------------------
 
     def due(self, now: float) -> list[Delivery]:
-        """Pop every delivery with ``time <= now``, in time order."""
-        heap = self._heap
+        """Pop every delivery with ``time <= now``, in time order (equal times in the order scheduled)."""
+        times, due_at = self._times, self._due_at
         out: list[Delivery] = []
-        while heap and heap[0][0] <= now:
-            out.append(heapq.heappop(heap)[2])
+        while times and times[0] <= now:
+            out += due_at.pop(heapq.heappop(times))
         return out
 
     def next_time(self) -> float | None:
         """Time of the next delivery, or None: how long a driver may sleep."""
-        return self._heap[0][0] if self._heap else None
+        return self._times[0] if self._times else None
 
     def in_flight(self) -> list[Delivery]:
         """Deliveries still queued, in time order (for end-of-run accounting)."""
-        return [entry[2] for entry in sorted(self._heap)]
+        return [d for t in sorted(self._due_at) for d in self._due_at[t]]
