@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from world.link import LinkModel, LinkParams
 
@@ -349,3 +351,55 @@ def test_bad_overrides() -> None:
 def test_ints_accepted_and_normalised() -> None:
     p = LinkParams(delay=1, loss=0, rate_limit=np.int64(5))
     assert type(p.delay) is float and type(p.rate_limit) is float
+
+
+# -- one message to many receivers in one call --------------------------------------------------
+
+_IMPAIRMENTS = st.sampled_from([
+    {}, {"reorder": True}, {"loss": 0.3}, {"jitter": 0.01}, {"jitter": 0.01, "reorder": True}, {"duplicate": 0.5},
+    {"rate_limit": 40.0}, {"ge_p_gb": 0.2, "ge_p_bg": 0.3, "ge_loss_bad": 0.9},
+    {"range_loss": "log_distance", "range_d50": 0.5, "range_sigma_db": 3.0},
+])
+
+
+def _same_as_transmit_in_turn(seed: int, default: dict[str, Any],
+                              steps: list[tuple[int, float, tuple[int, dict[str, Any] | None] | None]]) -> None:
+    """Send each step's message with transmit_all on one model and transmit per receiver on its
+    twin: the same fates and the same state of every link after each, and the same next draws."""
+    one, many = (LinkModel(np.random.default_rng(seed), LinkParams(delay=0.02, **default)) for _ in range(2))
+    now = 0.0
+    for src, advance, override in steps:
+        now += advance
+        if override is not None:
+            for m in (one, many):
+                m.set_agent(override[0], override[1])
+        receivers = [j for j in range(1, 5) if j != src]
+        distances = [0.1 * j + 0.3 for j in receivers]
+        expected = [one.transmit(src, j, d, now) for j, d in zip(receivers, distances)]
+        assert many.transmit_all(src, receivers, distances, now) == expected
+        assert many._state == one._state  # (every link's FIFO, token bucket and burst state)
+    assert many._draws.uniform() == one._draws.uniform() and many._draws.normal() == one._draws.normal()
+
+
+@settings(max_examples=80, deadline=None)
+@given(st.integers(0, 5), _IMPAIRMENTS,
+       st.lists(st.tuples(st.integers(1, 4), st.floats(0.0, 0.02),
+                          st.none() | st.tuples(st.integers(1, 4), st.none() | _IMPAIRMENTS)),
+                min_size=1, max_size=40))
+def test_transmit_all_is_transmit_to_each_receiver_in_turn(
+    seed: int, default: dict[str, Any], steps: list[tuple[int, float, tuple[int, dict[str, Any] | None] | None]]
+) -> None:
+    """On links with only a delay (the short path) and on impaired ones, with faults' overrides
+    changing a link between messages."""
+    _same_as_transmit_in_turn(seed, default, steps)
+
+
+@pytest.mark.parametrize("impairment", [{"rate_limit": 40.0}, {"ge_p_gb": 1.0, "ge_p_bg": 0.0, "ge_loss_bad": 0.5},
+                                        {"jitter": 0.015}])
+def test_a_link_that_loses_its_impairment_keeps_the_state_transmit_leaves(impairment: dict[str, Any]) -> None:
+    """Agent 1's links impaired for twenty messages, then back to their delay alone, then impaired
+    again: the short path leaves the token bucket unused, the burst state good and the FIFO
+    clamp in force (a jittered copy can be due after the next one's send + delay) as transmit does."""
+    burst = [(1, 0.001, None)] * 19
+    steps = [(1, 0.001, (1, impairment)), *burst, (1, 0.001, (1, None)), *burst, (1, 0.001, (1, impairment)), *burst]
+    _same_as_transmit_in_turn(3, {}, steps)
