@@ -1,8 +1,8 @@
 """The agent process: Zenoh in and out around :class:`agent.controller.AgentCore`.
 
 Receives on ``deliver/<i>`` what the world relays to it: neighbours' phi^alpha
-and the target's state, in batches (every copy due at one instant in one
-payload). They wait in Zenoh's own queue and are taken in at each tick, as a
+and the target's state, in batches (every copy due to it by the world's pass
+in one payload). They wait in Zenoh's own queue and are taken in at each tick, as a
 sampled controller reads its inputs: no thread wakes per message, and a
 copy's receive time is when the tick took it in. Every
 control tick the agent publishes one message on

@@ -158,8 +158,8 @@ class Keys:
     # world -> agents
     def deliver(self, j: int) -> str:
         """Where the world delivers to agent ``j``: one ordered stream of the phi^alpha and
-        target copies due to it (every copy due at one instant in one put), its grants in
-        virtual time, and the world's stop behind its last copy."""
+        target copies due to it (every copy due by one of the world's passes in one put), its
+        grants in virtual time, and the world's stop behind its last copy."""
         return f"{self.prefix}/deliver/{_check_index('agent id', j)}"
 
     @property

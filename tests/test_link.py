@@ -8,6 +8,7 @@ change of seed or of draw order fails only with probability ~1e-4 per check.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -16,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from world.link import LinkModel, LinkParams
+from world.link import LinkModel, LinkParams, only_delays
 
 Z = 4.0  # standard errors allowed: two-sided false-failure rate ~6e-5
 
@@ -403,3 +404,29 @@ def test_a_link_that_loses_its_impairment_keeps_the_state_transmit_leaves(impair
     burst = [(1, 0.001, None)] * 19
     steps = [(1, 0.001, (1, impairment)), *burst, (1, 0.001, (1, None)), *burst, (1, 0.001, (1, impairment)), *burst]
     _same_as_transmit_in_turn(3, {}, steps)
+
+
+# A value other than the default for every field of LinkParams: a field added without one fails below.
+_SAMPLES: dict[str, Any] = {
+    "delay": 0.05, "jitter": 0.01, "jitter_dist": "normal", "loss": 0.5, "ge_p_gb": 0.5, "ge_p_bg": 0.1,
+    "ge_loss_good": 0.5, "ge_loss_bad": 0.5, "range_loss": "log_distance", "range_d50": 0.05, "range_n": 3.0,
+    "range_sigma_db": 0.0, "reorder": True, "duplicate": 0.5, "rate_limit": 10.0, "rate_burst": 3.0,
+}
+
+
+@pytest.mark.parametrize("field", sorted(_SAMPLES))
+def test_a_link_the_short_path_takes_only_delays(field: str) -> None:
+    """Every field, set alone: if only_delays says the link only delays, transmit on it makes no
+    draw and delivers each copy at its send time + delay, as transmit_all's short path does; else
+    transmit_all gives transmit's fates (a new stage's field, left out of only_delays, fails here)."""
+    assert set(_SAMPLES) == {f.name for f in dataclasses.fields(LinkParams)}
+    params = LinkParams(**{"delay": 0.02, field: _SAMPLES[field]})
+    one, many = (LinkModel(np.random.default_rng(7), params) for _ in range(2))
+    sends = [k * 0.001 for k in range(200)]
+    expected = [one.transmit(1, 2, 1.0, t) for t in sends]
+    assert [many.transmit_all(1, [2], [1.0], t)[0] for t in sends] == expected
+    if only_delays(params):
+        assert expected == [[t + params.delay] for t in sends]
+        assert (one._draws._ui, one._draws._ni) == (0, 0)  # no draw
+    else:
+        assert expected != [[t + params.delay] for t in sends] or (one._draws._ui, one._draws._ni) != (0, 0)

@@ -95,7 +95,7 @@ def test_key_layout() -> None:
         ("swarm/r/agent/-1/phi", "phi", None),
         ("swarm/r/agent/01/phi", "phi", None),
         ("swarm/r/agent/1/phi/extra", "phi", None),
-        ("swarm/r/deliver/1", "phi", None),
+        ("swarm/r/deliver/1/phi", "phi", None),  # (not an agent's key, though it ends in the channel)
         ("other/r/agent/1/phi", "phi", None),
         ("", "phi", None),
     ],

@@ -1,8 +1,9 @@
 """The link model: what happens to one copy of a message on one directed link.
 
 The world relays every message from a sender ``i`` to each receiver ``j`` in
-range; each copy goes through :meth:`LinkModel.transmit`, which either drops
-it (and says why) or returns its delivery time(s). The stages, in order:
+range; each copy goes through :meth:`LinkModel.transmit` (for all of one
+message's receivers at once, :meth:`LinkModel.transmit_all`), which either
+drops it (and says why) or returns its delivery time(s). The stages, in order:
 
 1. **rate** -- a token bucket per directed link (``rate_limit`` messages per
    second, ``rate_burst`` tokens deep): a copy that finds the bucket empty is
@@ -25,8 +26,9 @@ it (and says why) or returns its delivery time(s). The stages, in order:
    delivered twice, the second with its own delay sample.
 
 The hard range cutoff ``d`` is not here: the relay applies it before calling
-:meth:`LinkModel.transmit`. New fault kinds add a field to :class:`LinkParams`
-and a stage to :meth:`LinkModel.transmit`.
+the link model. New fault kinds add a field to :class:`LinkParams`, a stage to
+:meth:`LinkModel.transmit`, and its test to :func:`only_delays` (which sends a
+link with no stage on down :meth:`LinkModel.transmit_all`'s short path).
 
 Randomness comes only from the ``numpy.random.Generator`` given to
 :class:`LinkModel`, so one seed gives identical decisions.
@@ -195,6 +197,14 @@ class LinkParams:
         return 0.5 * (1.0 + math.erf(excess_db / (self.range_sigma_db * math.sqrt(2.0))))
 
 
+def only_delays(p: LinkParams) -> bool:
+    """Whether a link with ``p`` does nothing but delay its copies (FIFO unless ``reorder``): no
+    stage of :meth:`LinkModel.transmit` is on, so it makes no draw and drops nothing. A new
+    stage's field belongs here too (tests/test_link.py holds every field to it)."""
+    return (p.rate_limit == 0.0 and p.ge_p_gb == 0.0 and p.range_loss == "off" and p.loss == 0.0
+            and p.jitter == 0.0 and p.duplicate == 0.0)
+
+
 _FIELD_NAMES: Final = frozenset(f.name for f in fields(LinkParams))
 _LABELS: Final = {f.name: f"link.{f.name}" for f in fields(LinkParams)}
 
@@ -291,6 +301,7 @@ class LinkModel:
         self._agent: dict[int, dict[str, object]] = {}
         self._link: dict[tuple[Node, int], dict[str, object]] = {}
         self._cache: dict[tuple[Node, int], LinkParams] = {}
+        self._short: dict[tuple[Node, int], tuple[LinkParams, bool]] = {}  # params, only_delays(params)
         self._state: dict[tuple[Node, int], _LinkState] = {}
 
     @property
@@ -322,6 +333,7 @@ class LinkModel:
 
     def _changed(self) -> None:
         self._cache.clear()
+        self._short.clear()
 
     def set_all(self, override: Override | None) -> None:
         """Override every agent-to-agent link (``None`` removes it).
@@ -391,15 +403,18 @@ class LinkModel:
         self, i: Node, receivers: Sequence[int], distances: Sequence[float], send_time: float
     ) -> list[list[float] | DropReason]:
         """:meth:`transmit` of one message to each receiver in order, in one call: the same fates,
-        the same draws, the same state. A link whose only impairment is its delay (the common
-        case: no fault on it) takes a short path that makes no draw, as :meth:`transmit` would not."""
-        cache, states = self._cache, self._state
+        the same draws, the same state. A link that only delays (:func:`only_delays`: the common
+        case, no fault on it) takes a short path that makes no draw, as :meth:`transmit` would not."""
+        short, states = self._short, self._state
         out: list[list[float] | DropReason] = []
         for j, distance in zip(receivers, distances):
             key = (i, j)
-            p = cache.get(key) or self.params(i, j)
-            if (p.jitter == 0.0 and p.loss == 0.0 and p.duplicate == 0.0 and p.rate_limit == 0.0
-                    and p.ge_p_gb == 0.0 and p.range_loss != "log_distance"):
+            entry = short.get(key)
+            if entry is None:
+                params = self.params(i, j)
+                entry = short[key] = (params, only_delays(params))
+            p, delays_only = entry
+            if delays_only:
                 st = states.get(key)
                 if st is None:
                     st = states[key] = _LinkState()
