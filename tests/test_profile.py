@@ -33,6 +33,7 @@ def test_only_the_processes_named_are_profiled(
         assert "_busy" in functions
 
 
+@pytest.mark.e2e  # (a real run: processes and Zenoh sessions)
 def test_a_real_run_writes_the_profiles_asked_for(tmp_path: Path) -> None:
     out = tmp_path / "run"
     env = {**os.environ, PROFILE_ENV: "world,agent-2"}
