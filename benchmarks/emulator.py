@@ -201,19 +201,17 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float,
         "check": "balanced" if report.ok else f"{report.n_unexplained()} unexplained",
         "log_kb_per_agent_s": log_bytes / 1e3 / (cfg.n * duration),
         "ready_s": float(data.manifest.get("ready_after", float("nan"))),
-        "realtime": {k: data.manifest.get("realtime", {}).get(k, "?") for k in ("router", "world")},
         "rss_agent_mib": float(np.median(agents_memory[:, 0])),
         "pss_agent_mib": float(np.median(agents_memory[:, 1])),
         "uss_agent_mib": float(np.median(agents_memory[:, 2])),
     }
 
 
-def floor(cfg: Config, duration: float, fanout: float, workdir: Path, target_rate: float,
-          realtime: bool = True) -> dict[str, Any]:
+def floor(cfg: Config, duration: float, fanout: float, workdir: Path, target_rate: float) -> dict[str, Any]:
     folder = workdir / f"{cfg.name}-floor"
     folder.mkdir()
     return floor_swarm.run(cfg.n, cfg.rate, duration, cfg.phase, max(1, round(fanout)), folder,
-                           target_rate=target_rate, realtime=realtime)
+                           target_rate=target_rate)
 
 
 ROWS = [  # (label, key, format, lower is better)
@@ -248,18 +246,10 @@ def table(results: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> str:
         ("copies per message", ("fanout",), "{:.2f}"), ("all-ready (s)", ("ready_s",), "{:.2f}"),
         ("RSS per agent (MiB)", ("rss_agent_mib",), "{:.0f}"),
         ("PSS / USS per agent (MiB)", ("pss_agent_mib", "uss_agent_mib"), "{:.0f}")]
-    lines.append("| world / router scheduling: swarm; floor | " + " | ".join(
-        "; ".join(_sched(r) for r in (swarm, base) if r is not None) for swarm, base in results) + " |")
     for label, keys, fmt in plain:
         lines.append(f"| {label} | " + " | ".join(" / ".join(fmt.format(r.get(k, float("nan"))) for k in keys)
                                                   for r, _ in results) + " |")
     return "\n".join(lines)
-
-
-def _sched(result: dict[str, Any]) -> str:
-    """``realtime`` / ``normal`` of a result's world and router (swarm.priority), reasons left out."""
-    got = result.get("realtime", {})
-    return " / ".join(str(got.get(k, "?")).partition(":")[0] for k in ("world", "router"))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -273,26 +263,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--floor-target-rate", type=float, metavar="HZ", default=TARGET_RATE,
                         help=f"the floor target's states per second, each relayed to every floor agent (default "
                              f"{TARGET_RATE:g}, paper-case2's target.rate, which the swarm runs; 0: a floor without it)")
-    parser.add_argument("--no-realtime", action="store_true",
-                        help="the world, the target and the router ordinary, as the agents, in both swarms "
-                             "(swarm run --no-realtime; by default both ask for the real-time class)")
     parser.add_argument("--json", type=Path, help="also write the results as JSON")
     args = parser.parse_args(argv)
-    extra = ["--no-realtime"] if args.no_realtime else []
     configs = [c for c in CONFIGS if not args.only or c.name in args.only]
     results = []
     with tempfile.TemporaryDirectory() as tmp:
         for cfg in configs:
             print(f"{cfg.name}: swarm ...", file=sys.stderr, flush=True)
             try:
-                swarm = run_once(cfg, args.duration, args.delay, Path(tmp), extra=extra)
+                swarm = run_once(cfg, args.duration, args.delay, Path(tmp))
             except RuntimeError as exc:  # say so and go on with the other sizes
                 print(f"{cfg.name}: {exc}", file=sys.stderr, flush=True)
                 continue
             base = None
             if not args.no_floor:
                 print(f"{cfg.name}: floor (fan-out {swarm['fanout']:.1f}) ...", file=sys.stderr, flush=True)
-                base = floor(cfg, args.duration, swarm["fanout"], Path(tmp), args.floor_target_rate, not args.no_realtime)
+                base = floor(cfg, args.duration, swarm["fanout"], Path(tmp), args.floor_target_rate)
             results.append((swarm, base))
     print(table(results))
     if args.json:

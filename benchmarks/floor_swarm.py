@@ -16,9 +16,6 @@ and the same traffic:
   world's copies per message at the paper's density, and each target state
   to every agent, as the real world relays it.
 
-The world, the target and the router run in the real-time class where the host
-allows it, as ``swarm run``'s do (swarm.priority; ``--no-realtime``: ordinary).
-
 No law, no decoding, no delay queue, no logs. What it costs is what Python
 and Zenoh cost for this shape on this machine: the emulator's figures are
 read as ratios to it, measured in the same invocation
@@ -51,7 +48,6 @@ from typing import Any
 import numpy as np
 import psutil
 
-from swarm import priority
 from swarm.clock import SimClock
 from swarm.transport import TransportOptions, open_session, start_router
 
@@ -143,21 +139,12 @@ def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float,
         token.undeclare()
         for p in pubs.values():
             p.undeclare()
-    out.write_text(json.dumps({"cpu": cpu, "copies": copies, "out_after": out_after, "sched": priority.current()}))
+    out.write_text(json.dumps({"cpu": cpu, "copies": copies, "out_after": out_after}))
 
 
 @contextlib.contextmanager
-def router_for(transport: str, workdir: Path, realtime: bool = True) -> Iterator[tuple[Any, str]]:
-    """The router inside this process: on TCP loopback as ``swarm run`` does, or on a Unix socket;
-    its threads real-time if ``realtime`` and the host allows it, as ``swarm run``'s."""
-    with contextlib.ExitStack() as stack:
-        with priority.realtime_while(realtime):
-            session, endpoint = stack.enter_context(_router(transport, workdir))
-        yield session, endpoint
-
-
-@contextlib.contextmanager
-def _router(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
+def router_for(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
+    """The router inside this process: on TCP loopback as ``swarm run`` does, or on a Unix socket."""
     if transport == "tcp":
         with start_router() as (session, endpoint):
             yield session, endpoint
@@ -168,16 +155,14 @@ def _router(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
 
 
 def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path,
-        transport: str = "tcp", target_rate: float = 50.0, realtime: bool = True) -> dict[str, Any]:
+        transport: str = "tcp", target_rate: float = 50.0) -> dict[str, Any]:
     me = [sys.executable, "-m", "benchmarks.floor_swarm"]
-    network = ["--realtime"] if realtime else []  # (the world's and the target's)
     fanout = min(fanout, n - 1)
     epoch_file = workdir / "epoch"
 
     def commands(endpoint: str) -> list[list[str]]:
         world_cmd = [*me, "--role", "world", "--endpoint", endpoint, "--n", str(n), "--fanout", str(fanout),
-                     "--duration", str(duration), "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file),
-                     *network]
+                     "--duration", str(duration), "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file)]
         agent_cmds = []
         for i in range(1, n + 1):
             offset = (i - 1) / (n * rate) if phase == "spread" else 0.0
@@ -185,10 +170,10 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
                                "--duration", str(duration), "--phase-offset", str(offset),
                                "--epoch-file", str(epoch_file), "--out", str(workdir / f"agent-{i}.json")])
         target_cmd = [*me, "--role", "target", "--endpoint", endpoint, "--rate", str(target_rate),
-                      "--duration", str(duration), "--epoch-file", str(epoch_file), *network]
+                      "--duration", str(duration), "--epoch-file", str(epoch_file)]
         return [world_cmd, *([target_cmd] if target_rate > 0 else []), *agent_cmds]
 
-    launched = launch(commands, workdir, transport, timeout=duration + 60, realtime=realtime)
+    launched = launch(commands, workdir, transport, timeout=duration + 60)
     agents = [json.loads((workdir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     w = json.loads((workdir / "world.json").read_text())
     ticks = sum(a["ticks"] for a in agents)
@@ -197,7 +182,7 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
     out_after = np.asarray(w["out_after"], dtype=float) * 1e3
     return {
         "n": n, "rate": rate, "target_rate": target_rate, "phase": phase, "fanout": fanout, "duration": duration,
-        "transport": transport, "realtime": {"router": launched.router_sched, "world": w["sched"]},
+        "transport": transport,
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
         "agents_cores": sum(a["cpu"] for a in agents) / duration,
         "world_cores": w["cpu"] / duration,
@@ -216,17 +201,15 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
 class Launched:
     ready_s: float  # wall s from the first spawn until every process had declared its token
     router_cpu: float  # CPU s of this process (the router) from the epoch until every process exited
-    router_sched: str  # what the router's threads got (swarm.priority)
 
 
 def launch(commands: Callable[[str], list[list[str]]], workdir: Path, transport: str = "tcp",
-           timeout: float = 120.0, realtime: bool = False) -> Launched:
+           timeout: float = 120.0) -> Launched:
     """Start a router in this process, then the processes ``commands(endpoint)`` (each in its own
     session group); once every one of them has declared a token under ``floor/alive/``, write the
     epoch to ``workdir/epoch`` and wait for them all to exit (at most ``timeout`` s). Whatever is
     still running at the end, an error included, is killed and waited for."""
-    with router_for(transport, workdir, realtime) as (session, endpoint):
-        router_sched = priority.zenoh_threads() if realtime else priority.NORMAL
+    with router_for(transport, workdir) as (session, endpoint):
         cmds = commands(endpoint)
         alive: set[str] = set()
         ready = threading.Event()
@@ -265,7 +248,7 @@ def launch(commands: Callable[[str], list[list[str]]], workdir: Path, transport:
         bad = [p.args for p in procs if p.returncode != 0]  # (killed above: -9)
         if bad:
             raise RuntimeError(f"floor swarm: {len(bad)} processes failed, the first: {bad[0]!r}")
-    return Launched(ready_after, cpu1.user + cpu1.system - cpu0.user - cpu0.system, router_sched)
+    return Launched(ready_after, cpu1.user + cpu1.system - cpu0.user - cpu0.system)
 
 
 def wait_epoch(path: Path, timeout: float = 120.0) -> float:
@@ -288,9 +271,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="target states per second, each relayed to every agent (default 50, the scenarios'; 0: none)")
     parser.add_argument("--transport", choices=["tcp", "unixsock"], default="tcp",
                         help="the router's link to the processes: TCP loopback (as swarm run) or a Unix socket")
-    parser.add_argument("--no-realtime", action="store_true",
-                        help="the world, the target and the router ordinary, as the agents (swarm run --no-realtime)")
-    parser.add_argument("--realtime", action="store_true", help=argparse.SUPPRESS)  # (a world's or target's)
     parser.add_argument("--role", choices=["agent", "world", "target"], help=argparse.SUPPRESS)
     parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -298,8 +278,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--epoch-file", type=Path, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    if args.realtime:
-        priority.realtime()  # (before the session: Zenoh's threads inherit it)
     if args.role == "agent":
         agent(args.id, args.endpoint, args.epoch_file, args.rate, args.duration, args.phase_offset, args.out)
         return 0
@@ -313,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp), args.transport,
-                             args.target_rate, not args.no_realtime)))
+                             args.target_rate)))
     return 0
 
 

@@ -40,7 +40,7 @@ import numpy as np
 import psutil
 import zenoh
 
-from swarm import access, outcome, priority, refusals, tls
+from swarm import access, outcome, refusals, tls
 from swarm import faults as F
 from swarm import messages as M
 from swarm import rundir
@@ -108,13 +108,6 @@ def add_parser(sub: Any, scenario_args: Callable[..., None]) -> None:
         help=f"seconds to wait for every process to be ready (default {READY_TIMEOUT:g})",
     )
     p.add_argument(
-        "--no-realtime", action="store_true",
-        help="run the world, the target and the router as ordinary processes, as the agents. By default they "
-        "run in the real-time scheduling class when this host allows it (root or CAP_SYS_NICE) and the clock is "
-        "the wall's, so that the emulated network never waits behind the agents' ticks for a core "
-        "(swarm/priority.py); the manifest's 'realtime' says what each got",
-    )
-    p.add_argument(
         "--external", action="store_true",
         help="start no process: make the run directory, wait for a world, a target and the n agents started "
         "elsewhere (containers, other hosts; each with --run-dir on a shared copy of the directory and "
@@ -135,7 +128,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     else:
         launcher_class = Launcher
     launcher = launcher_class(sc, run, opts, ready_timeout=args.ready_timeout, status=not args.quiet,
-                              auth=not args.no_auth, certificates=certificates, realtime=not args.no_realtime)
+                              auth=not args.no_auth, certificates=certificates)
     code = launcher.run()
     print(run.path)
     if not args.quiet and not args.twin:
@@ -197,12 +190,9 @@ class Launcher:
     def __init__(
         self, scenario: Scenario, run: rundir.RunDir, opts: TransportOptions, *,
         ready_timeout: float = READY_TIMEOUT, status: bool = True, auth: bool = True,
-        certificates: tls.Tls | None = None, realtime: bool = True,
+        certificates: tls.Tls | None = None,
     ) -> None:
         self.sc = scenario
-        # The network's processes in the real-time class (swarm.priority): on the wall clock, where
-        # their timing is the network's; a virtual clock's does not depend on the host's load.
-        self.realtime = realtime and scenario.raw["time"]["clock"] != "virtual"
         self.run_dir = run
         self.opts = opts
         self.keys = Keys(run.run_id)
@@ -235,19 +225,15 @@ class Launcher:
         # (started first: it imports the programs while the router starts)
         self.forks = ForkServer.start() if self.spawns_children else None
         try:
-            with contextlib.ExitStack() as stack:
-                # The router's threads start real-time with its session; the launcher's own stays ordinary.
-                with priority.realtime_while(self.realtime and not self.opts.connect) as router_sched:
-                    session, endpoint = stack.enter_context(self._session())
-                sched = "joined" if self.opts.connect else router_sched[0]
-                self._event("router", endpoint=endpoint, access=self._access(endpoint), sched=sched)
+            with self._session() as (session, endpoint):
+                self._event("router", endpoint=endpoint, access=self._access(endpoint))
                 self._declare(session)
                 self._spawn(endpoint)
                 ready = self._wait_ready()
                 if ready:
                     ready_after = time.time() - t0
                     self._event("ready", after=ready_after)
-                    self.run_dir.update(ready_after=ready_after, endpoint=endpoint, realtime=self._realtime(sched))
+                    self.run_dir.update(ready_after=ready_after, endpoint=endpoint)
                     status = self._run_until_done(session)
                 else:
                     status = "not ready"
@@ -274,21 +260,6 @@ class Launcher:
         self._observer = access.Login("observer", credentials["observer"])
         auth = access.router_auth(self.run_dir.path, self.keys, self.sc.n)
         return start_router_with(self.opts.listen, auth, self.tls)
-
-    def _realtime(self, router: str) -> dict[str, Any]:
-        """What the network's processes got of the real-time class (the manifest's ``realtime``), read
-        from the system once they are ready; said on stderr if it was asked for and not given."""
-        got: dict[str, Any] = {"asked": self.realtime, "router": router}
-        for child in self.children:
-            if child.role in ("world", "target") and child.pid is not None:
-                try:
-                    got[child.role] = priority.current(child.pid)
-                except OSError:  # (it is gone already: its exit status says why)
-                    got[child.role] = "gone"
-        if self.realtime and router.startswith(priority.NORMAL):
-            print(f"swarm run: the world, the target and the router run at ordinary priority, as the agents "
-                  f"({router.partition(': ')[2]}); --no-realtime asks for that, without this note", file=sys.stderr)
-        return got
 
     def _access(self, endpoint: str) -> str:
         """Who may speak on the run's keys (the manifest's ``access``); writes the observer's config."""
@@ -319,10 +290,9 @@ class Launcher:
 
     def _spawn(self, endpoint: str) -> None:
         base = ["--run-dir", str(self.run_dir.path), "--connect", endpoint]
-        realtime = ["--realtime"] if self.realtime else []
         specs: list[tuple[str, str, int | str, list[str]]] = [
-            ("world", "world", "world", ["-m", "world", *realtime]),
-            ("target", "target", "target", ["-m", "target", *realtime]),
+            ("world", "world", "world", ["-m", "world"]),
+            ("target", "target", "target", ["-m", "target"]),
         ] + [(f"agent-{i}", "agent", i, ["-m", "agent", "--id", str(i)]) for i in range(1, self.sc.n + 1)]
         for name, role, ident, module in specs:
             child = Child(name, role, ident, [sys.executable, *module, *base], self.run_dir.logs / f"{name}.out")

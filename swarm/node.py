@@ -39,7 +39,7 @@ from typing import Any, NoReturn
 import zenoh
 
 from swarm import messages as M
-from swarm import fault_codec, priority, refusals, tls
+from swarm import fault_codec, refusals, tls
 from swarm.access import AccessError, identity, read_login
 from swarm.clock import SimClock, VirtualClock
 from swarm.logfile import JsonlWriter, LogFormatError
@@ -69,17 +69,9 @@ def start_problem(msg: M.StartMsg, wall_now: float, started: bool) -> str | None
     return None
 
 
-def node_parser(prog: str, description: str, *, with_id: bool, realtime: bool = False) -> argparse.ArgumentParser:
-    """The command line of a process of a run; ``realtime`` offers ``--realtime`` (the network's
-    processes: swarm.priority)."""
+def node_parser(prog: str, description: str, *, with_id: bool) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("--run-dir", type=Path, required=True, help="the run directory made by the launcher")
-    if realtime:
-        parser.add_argument(
-            "--realtime", action="store_true",
-            help="run in the real-time scheduling class (SCHED_FIFO), ahead of the agents, if this host allows "
-            "it (root or CAP_SYS_NICE); otherwise say why and run as usual ('swarm run' passes it)",
-        )
     if with_id:
         parser.add_argument("--id", type=int, required=True, help="agent id, 1..n")
         parser.add_argument(
@@ -95,12 +87,10 @@ class Node:
     """One emulator process's runtime: session, log, start/stop, clock."""
 
     def __init__(
-        self, role: str, ident: int | str, run_dir: Path, opts: TransportOptions, *, resume: bool = False,
-        realtime: bool = False,
+        self, role: str, ident: int | str, run_dir: Path, opts: TransportOptions, *, resume: bool = False
     ) -> None:
         self.role = role
         self.ident = ident
-        self.realtime = realtime  # ask for the real-time class before the session opens (swarm.priority)
         try:
             self.run: RunDir = open_existing(run_dir)
         except FileNotFoundError as exc:  # (what --run-dir names is not one: said, not a traceback)
@@ -321,10 +311,6 @@ class Node:
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, self._on_signal)
         status = 0
-        # Before the session opens: Zenoh's threads, started with it, inherit the class.
-        sched = priority.realtime() if self.realtime else priority.current()
-        if self.realtime and sched != priority.REALTIME:
-            log.warning("%s: runs at ordinary priority, as the agents: %s", self.name, sched.partition(": ")[2])
         try:
             with contextlib.ExitStack() as stack:
                 try:
@@ -343,7 +329,7 @@ class Node:
                 else:
                     # CPU seconds of the whole process (Zenoh's threads too), for the overload check and benchmarks.
                     self.event("start", epoch=self.clock.epoch if self.clock else None, pid=os.getpid(),
-                               cpu=time.process_time(), sched=sched)
+                               cpu=time.process_time())
                     with profiled(self.name, self.run.path):
                         body()
                 self._shut_down()

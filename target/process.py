@@ -22,10 +22,9 @@ from swarm.transport import options_from_args
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = node_parser("python -m target", "The target process (started by 'swarm run').", with_id=False,
-                       realtime=True).parse_args(argv)
+    args = node_parser("python -m target", "The target process (started by 'swarm run').", with_id=False).parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="target: %(levelname)s: %(message)s", stream=sys.stderr)
-    node = Node("target", "target", args.run_dir, options_from_args(args), realtime=args.realtime)
+    node = Node("target", "target", args.run_dir, options_from_args(args))
     motion = TargetMotion(node.scenario.target_position0, node.scenario.target_velocity)
     state = {}
 

@@ -59,10 +59,9 @@ DRAIN = 20.0
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = node_parser("python -m world", "The world: relays messages by range with delay and loss.", with_id=False,
-                       realtime=True).parse_args(argv)
+    args = node_parser("python -m world", "The world: relays messages by range with delay and loss.", with_id=False).parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="world: %(levelname)s: %(message)s", stream=sys.stderr)
-    return World(Node("world", "world", args.run_dir, options_from_args(args), realtime=args.realtime)).serve()
+    return World(Node("world", "world", args.run_dir, options_from_args(args))).serve()
 
 
 def link_model_for(network: dict[str, Any]) -> LinkModel:
