@@ -21,6 +21,7 @@ from swarm.messages import (
     StartMsg,
     StopMsg,
     TargetMsg,
+    TickMsg,
     decode,
     encode,
 )
@@ -81,6 +82,15 @@ def test_round_trip(msg: Message) -> None:
     assert len(data) <= MAX_BYTES
     assert decode(data) == msg
     assert decode(data, expect_kind=msg.kind, expect_src=msg.src) == msg
+
+
+@given(st.one_of(messages, st.builds(TickMsg, agent_id, seq, finite, vec3, vec3)))
+def test_encoding_is_msgpacks_own(msg: Message) -> None:
+    """The encoder (msgspec's, for speed) writes the very bytes msgpack writes for the same map:
+    the same smallest int and float forms and key order, so the wire does not depend on which
+    library encodes it, whatever the values (ints up to 2**64 - 1, -0.0, the largest floats)."""
+    data = encode(msg)
+    assert data == msgpack.packb(msgpack.unpackb(data), use_bin_type=True)
 
 
 def test_each_kind_round_trips_with_wire_keys() -> None:
