@@ -459,6 +459,7 @@ class GrantMsg:
         _set(self, "t", _real("t", self.t))
         if self.step not in GRANT_STEPS:
             raise MalformedMessage(f"field 'step': expected one of {list(GRANT_STEPS)}, got {_show(self.step)}")
+        _set(self, "step", str(self.step))  # (a str subclass, numpy's say, as the plain str the encoder writes)
 
 
 @dataclass(frozen=True, slots=True)
@@ -504,8 +505,9 @@ _KEYS: Final[dict[str, frozenset[str]]] = {
 
 
 # msgspec's encoder, made once: the bytes of msgpack.packb(d, use_bin_type=True) for these maps (str
-# keys, ints, floats, str, tuples and lists of them; tests/test_messages.py holds the two equal), at
-# 0.27 against 1.17 us per tick message here: packb makes a Packer at every call.
+# keys, ints, floats, plain str, tuples and lists of them, as the constructors store them;
+# tests/test_messages.py holds the two equal for every kind), at 0.27 against 1.17 us per tick
+# message here: packb makes a Packer at every call.
 _pack = msgspec.msgpack.Encoder().encode
 
 
@@ -764,8 +766,8 @@ def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> M
 # never accepts what they refuse, and whatever it refuses goes through the hand
 # validator above, which decides and names the problem. tests/test_wire_format.py
 # holds the two to the same answers on hostile payloads. (Measured on an agent's
-# usual batch, two phi copies, a target state and two grants: 22 us by hand,
-# 2 us here.)
+# usual batch, two phi copies, a target state and two grants: about 20 us by
+# hand, 8-9 us here.)
 
 _FINITE = msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)  # (NaN fails both bounds)
 _Real = Annotated[float, _FINITE]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from typing import Any
+from unittest import mock
 
 import msgpack
 import numpy as np
@@ -11,13 +12,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from swarm import messages as M
 from swarm.messages import (
+    GRANT_STEPS,
     MAX_BYTES,
     VERSION,
+    GrantMsg,
     MalformedMessage,
     Message,
     PhiMsg,
     PoseMsg,
+    ReadyMsg,
     StartMsg,
     StopMsg,
     TargetMsg,
@@ -84,13 +89,34 @@ def test_round_trip(msg: Message) -> None:
     assert decode(data, expect_kind=msg.kind, expect_src=msg.src) == msg
 
 
-@given(st.one_of(messages, st.builds(TickMsg, agent_id, seq, finite, vec3, vec3)))
+any_id = st.integers(min_value=1, max_value=2**64 - 1)
+every_kind: st.SearchStrategy[Message] = st.one_of(
+    messages,
+    st.builds(PhiMsg, any_id, seq, finite, vec3),
+    st.builds(TickMsg, any_id, seq, finite, vec3, vec3),
+    st.builds(GrantMsg, named, seq, finite, st.sampled_from(GRANT_STEPS)),
+    st.builds(ReadyMsg, any_id, seq, finite, finite),
+)
+
+
+@given(every_kind)
 def test_encoding_is_msgpacks_own(msg: Message) -> None:
-    """The encoder (msgspec's, for speed) writes the very bytes msgpack writes for the same map:
-    the same smallest int and float forms and key order, so the wire does not depend on which
-    library encodes it, whatever the values (ints up to 2**64 - 1, -0.0, the largest floats)."""
-    data = encode(msg)
-    assert data == msgpack.packb(msgpack.unpackb(data), use_bin_type=True)
+    """The encoder (msgspec's, for speed) writes the very bytes msgpack.packb writes for the same
+    map, for every kind, whatever the values (ints up to 2**64 - 1, -0.0, the largest floats), and
+    so do the hot paths' own encoders: the wire does not depend on which library encodes it."""
+    with mock.patch.object(M, "_pack", lambda d: msgpack.packb(d, use_bin_type=True)):
+        expected = encode(msg)
+        tick_expected = M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi)) if type(msg) is TickMsg else None
+    assert encode(msg) == expected
+    if type(msg) is TickMsg:
+        assert M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi)) == tick_expected
+        assert M.phi_of(msg) == encode(PhiMsg(msg.src, msg.seq, msg.t, msg.phi))
+
+
+def test_a_str_subclass_is_encoded_as_str() -> None:
+    """A grant's step given as numpy's str is stored, and so encoded, as the plain str."""
+    grant = GrantMsg("world", 0, 0.0, np.str_("compute"))
+    assert type(grant.step) is str and decode(encode(grant)) == grant
 
 
 def test_each_kind_round_trips_with_wire_keys() -> None:
