@@ -419,13 +419,7 @@ class LinkModel:
                 if st is None:
                     st = states[key] = _LinkState()
                 st.tokens, st.ge_bad = None, False  # (as transmit leaves a link with neither in use)
-                t = send_time + p.delay  # (_delivery_time without jitter)
-                last = st.last_delivery
-                if t < last and not p.reorder:
-                    t = last
-                if t > last:
-                    st.last_delivery = t
-                out.append([t])
+                out.append([self._delivery_time(p, st, send_time)])  # (no jitter: no draw)
             else:
                 out.append(self.transmit(i, j, distance, send_time))
         return out

@@ -273,8 +273,7 @@ class World:
             batches.setdefault(d.dst, []).append(d)
         before = time.perf_counter()
         for dst, copies in batches.items():
-            for first in range(0, len(copies), M.MAX_BATCH):
-                self.out[dst].put(M.encode_batch([d.payload for d in copies[first:first + M.MAX_BATCH]]))
+            self.put_copies(dst, [d.payload for d in copies])
         self.put_wait += time.perf_counter() - before
         t_out = self.node.now()
         self.lag = t_out - due[0].time  # (the earliest due copy of the pass is the latest)
@@ -288,6 +287,12 @@ class World:
                 due_col, _, src_col, dst_col, seq_col, _, _ = zip(*out)  # (Delivery's fields, as columns)
                 self.write({"kind": "out", "type": kind, "t": t_out, "dst": list(dst_col), "src": list(src_col),
                             "seq": list(seq_col), "due": list(due_col)})
+
+    def put_copies(self, dst: int, payloads: list[bytes]) -> None:
+        """Put encoded messages to agent ``dst`` in order: one put per MAX_BATCH of them."""
+        out = self.out[dst]
+        for first in range(0, len(payloads), M.MAX_BATCH):
+            out.put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
 
     def _log_in_flight(self, now: float) -> None:
         """What was still queued when the world stopped: one ``in_flight`` record per kind."""

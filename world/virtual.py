@@ -231,8 +231,7 @@ class VirtualDriver:
         records of what was decided, written while the agents work."""
         w = self.world
         for dst, payloads in self._outbox.items():
-            for first in range(0, len(payloads), M.MAX_BATCH):
-                w.out[dst].put(M.encode_batch(payloads[first:first + M.MAX_BATCH]))
+            w.put_copies(dst, payloads)
         self._outbox = {}
         records, w.deferred = w.deferred, []
         for record in records or []:
