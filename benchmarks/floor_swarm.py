@@ -23,6 +23,12 @@ read as ratios to it, measured in the same invocation
 
     python -m benchmarks.floor_swarm --n 30 --rate 50 --duration 10 [--phase spread] [--fanout 4]
 
+Two transport set-ups the swarm does not use can be measured against it
+(README, Performance): ``--express agents|all`` (Zenoh's express puts, each
+written out at once instead of joining the next batch) and ``--world-router``
+(the world's session a router of its own, the agents and the target its
+clients: one hop each way instead of two through the launcher's router).
+
 Prints one JSON object: CPU per agent tick, world and router CPU, ticks on
 time (started within 10 % of the period), relay latency p50/p99 of the
 agents' messages (send stamp to the receiver's callback, wall ms), their
@@ -49,7 +55,7 @@ import numpy as np
 import psutil
 
 from swarm.clock import SimClock
-from swarm.transport import TransportOptions, open_session, start_router
+from swarm.transport import TransportOptions, free_loopback_port, open_session, start_router
 
 PREFIX = "floor"
 PAYLOAD = 120  # bytes: a real agent's phi message is about this size
@@ -57,14 +63,15 @@ TARGET_PAYLOAD = 100  # bytes: a real target state's (its position and velocity)
 STAMP = struct.Struct("<iqd")  # sender (0: the target), tick, wall time sent
 
 
-def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float, phase: float, out: Path) -> None:
+def agent(i: int, endpoint: str, epoch_file: Path, rate: float, duration: float, phase: float, out: Path,
+          express: bool = False) -> None:
     """One floor agent: a put per tick; each delivery's bytes and receive time appended in the callback."""
     received: list[tuple[bytes, float]] = []
     lateness: list[float] = []
     with open_session(TransportOptions(connect=(endpoint,))) as session:
         sub = session.declare_subscriber(f"{PREFIX}/deliver/{i}",
                                          lambda s: received.append((s.payload.to_bytes(), time.time())))
-        pub = session.declare_publisher(f"{PREFIX}/agent/{i}")
+        pub = session.declare_publisher(f"{PREFIX}/agent/{i}", express=express)
         token = session.liveliness().declare_token(f"{PREFIX}/alive/{i}")
         clock = SimClock(wait_epoch(epoch_file))
         dt = 1.0 / rate
@@ -102,14 +109,18 @@ def target(endpoint: str, epoch_file: Path, rate: float, duration: float) -> Non
         token.undeclare()
 
 
-def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float, out: Path) -> None:
+def world(n: int, endpoint: str, fanout: int, epoch_file: Path, duration: float, out: Path,
+          express: bool = False, listen: str | None = None) -> None:
     """The floor world: every agent's message republished at once to the next ``fanout`` agents,
-    every target state to every agent."""
+    every target state to every agent. ``listen``: its session is a router there, linked to the
+    launcher's at ``endpoint``, and the agents and the target connect to it."""
     copies = 0
     out_after: list[float] = []  # wall s from each message's send stamp to its copies' publication
     lock = threading.Lock()
-    with open_session(TransportOptions(connect=(endpoint,))) as session:
-        pubs = {j: session.declare_publisher(f"{PREFIX}/deliver/{j}") for j in range(1, n + 1)}
+    opts = (TransportOptions(mode="router", listen=(listen,), connect=(endpoint,)) if listen
+            else TransportOptions(connect=(endpoint,)))
+    with open_session(opts) as session:
+        pubs = {j: session.declare_publisher(f"{PREFIX}/deliver/{j}", express=express) for j in range(1, n + 1)}
 
         def relay(sample: Any) -> None:
             nonlocal copies
@@ -155,25 +166,32 @@ def router_for(transport: str, workdir: Path) -> Iterator[tuple[Any, str]]:
 
 
 def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: Path,
-        transport: str = "tcp", target_rate: float = 50.0) -> dict[str, Any]:
+        transport: str = "tcp", target_rate: float = 50.0, express: str = "none",
+        world_router: bool = False) -> dict[str, Any]:
     me = [sys.executable, "-m", "benchmarks.floor_swarm"]
     fanout = min(fanout, n - 1)
     epoch_file = workdir / "epoch"
+    world_endpoint = f"tcp/127.0.0.1:{free_loopback_port()}" if world_router else None
 
     def commands(endpoint: str) -> list[list[str]]:
         world_cmd = [*me, "--role", "world", "--endpoint", endpoint, "--n", str(n), "--fanout", str(fanout),
-                     "--duration", str(duration), "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file)]
+                     "--duration", str(duration), "--out", str(workdir / "world.json"), "--epoch-file", str(epoch_file),
+                     *(["--express-puts"] if express == "all" else []),
+                     *(["--listen", world_endpoint] if world_endpoint else [])]
+        endpoint = world_endpoint or endpoint  # (the others' router: the world's, if it is one)
+        agent_express = ["--express-puts"] if express != "none" else []
         agent_cmds = []
         for i in range(1, n + 1):
             offset = (i - 1) / (n * rate) if phase == "spread" else 0.0
             agent_cmds.append([*me, "--role", "agent", "--id", str(i), "--endpoint", endpoint, "--rate", str(rate),
                                "--duration", str(duration), "--phase-offset", str(offset),
-                               "--epoch-file", str(epoch_file), "--out", str(workdir / f"agent-{i}.json")])
+                               "--epoch-file", str(epoch_file), "--out", str(workdir / f"agent-{i}.json"),
+                               *agent_express])
         target_cmd = [*me, "--role", "target", "--endpoint", endpoint, "--rate", str(target_rate),
                       "--duration", str(duration), "--epoch-file", str(epoch_file)]
         return [world_cmd, *([target_cmd] if target_rate > 0 else []), *agent_cmds]
 
-    launched = launch(commands, workdir, transport, timeout=duration + 60)
+    launched = launch(commands, workdir, transport, timeout=duration + 60, first_alone=world_router)
     agents = [json.loads((workdir / f"agent-{i}.json").read_text()) for i in range(1, n + 1)]
     w = json.loads((workdir / "world.json").read_text())
     ticks = sum(a["ticks"] for a in agents)
@@ -182,7 +200,7 @@ def run(n: int, rate: float, duration: float, phase: str, fanout: int, workdir: 
     out_after = np.asarray(w["out_after"], dtype=float) * 1e3
     return {
         "n": n, "rate": rate, "target_rate": target_rate, "phase": phase, "fanout": fanout, "duration": duration,
-        "transport": transport,
+        "transport": transport, "express": express, "world_router": world_router,
         "cpu_per_tick_ms": 1e3 * sum(a["cpu"] for a in agents) / ticks,
         "agents_cores": sum(a["cpu"] for a in agents) / duration,
         "world_cores": w["cpu"] / duration,
@@ -204,11 +222,12 @@ class Launched:
 
 
 def launch(commands: Callable[[str], list[list[str]]], workdir: Path, transport: str = "tcp",
-           timeout: float = 120.0) -> Launched:
+           timeout: float = 120.0, first_alone: bool = False) -> Launched:
     """Start a router in this process, then the processes ``commands(endpoint)`` (each in its own
     session group); once every one of them has declared a token under ``floor/alive/``, write the
     epoch to ``workdir/epoch`` and wait for them all to exit (at most ``timeout`` s). Whatever is
-    still running at the end, an error included, is killed and waited for."""
+    still running at the end, an error included, is killed and waited for. ``first_alone``: the
+    first process is up (its token declared) before the others start (the others connect to it)."""
     with router_for(transport, workdir) as (session, endpoint):
         cmds = commands(endpoint)
         alive: set[str] = set()
@@ -224,7 +243,14 @@ def launch(commands: Callable[[str], list[list[str]]], workdir: Path, transport:
         procs: list[subprocess.Popen[bytes]] = []
         try:
             start = time.time()
-            procs += [subprocess.Popen(cmd, start_new_session=True) for cmd in cmds]
+            if first_alone:
+                procs.append(subprocess.Popen(cmds[0], start_new_session=True))
+                deadline = time.monotonic() + 60
+                while not alive and procs[0].poll() is None and time.monotonic() < deadline:
+                    time.sleep(0.02)
+                if not alive:
+                    raise RuntimeError("floor swarm: the first process did not come up")
+            procs += [subprocess.Popen(cmd, start_new_session=True) for cmd in cmds[len(procs):]]
             if not ready.wait(120):
                 raise RuntimeError(f"floor swarm: only {len(alive)} of {len(cmds)} processes came up")
             ready_after = time.time() - start
@@ -271,6 +297,14 @@ def main(argv: list[str] | None = None) -> int:
                         help="target states per second, each relayed to every agent (default 50, the scenarios'; 0: none)")
     parser.add_argument("--transport", choices=["tcp", "unixsock"], default="tcp",
                         help="the router's link to the processes: TCP loopback (as swarm run) or a Unix socket")
+    parser.add_argument("--express", choices=["none", "agents", "all"], default="none",
+                        help="Zenoh express puts (each written out at once, not batched): none (as swarm run), "
+                             "the agents' alone, or the world's too")
+    parser.add_argument("--world-router", action="store_true",
+                        help="the world's session is a router that the agents and the target connect to "
+                             "(one hop each way instead of two through the launcher's router)")
+    parser.add_argument("--express-puts", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--listen", help=argparse.SUPPRESS)
     parser.add_argument("--role", choices=["agent", "world", "target"], help=argparse.SUPPRESS)
     parser.add_argument("--id", type=int, help=argparse.SUPPRESS)
     parser.add_argument("--endpoint", help=argparse.SUPPRESS)
@@ -279,10 +313,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.role == "agent":
-        agent(args.id, args.endpoint, args.epoch_file, args.rate, args.duration, args.phase_offset, args.out)
+        agent(args.id, args.endpoint, args.epoch_file, args.rate, args.duration, args.phase_offset, args.out,
+              args.express_puts)
         return 0
     if args.role == "world":
-        world(args.n, args.endpoint, args.fanout, args.epoch_file, args.duration, args.out)
+        world(args.n, args.endpoint, args.fanout, args.epoch_file, args.duration, args.out, args.express_puts,
+              args.listen)
         return 0
     if args.role == "target":
         target(args.endpoint, args.epoch_file, args.rate, args.duration)
@@ -291,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         print(json.dumps(run(args.n, args.rate, args.duration, args.phase, args.fanout, Path(tmp), args.transport,
-                             args.target_rate)))
+                             args.target_rate, args.express, args.world_router)))
     return 0
 
 
