@@ -24,7 +24,7 @@ read as ratios to it, measured in the same invocation
     python -m benchmarks.floor_swarm --n 30 --rate 50 --duration 10 [--phase spread] [--fanout 4]
 
 Two transport set-ups the swarm does not use can be measured against it
-(README, Performance): ``--express agents|all`` (Zenoh's express puts, each
+(benchmarks/HISTORY.md, fifth stop of 2026-12-18): ``--express agents|all`` (Zenoh's express puts, each
 written out at once instead of joining the next batch) and ``--world-router``
 (the world's session a router of its own, the agents and the target its
 clients: one hop each way instead of two through the launcher's router).
