@@ -7,6 +7,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+import zenoh
 from harness import ProcessSpawner
 
 # --------------------------------------------------------------------------
@@ -63,3 +64,23 @@ def no_leftover_processes() -> Iterator[None]:
     if left:
         lines = "\n".join(f"  pid {c.pid}: {cmd}" for c, cmd in left)
         pytest.fail(f"{len(left)} child process(es) left running (now killed):\n{lines}")
+
+
+# --------------------------------------------------------------------------
+# Zenoh sessions in this process only in tests marked e2e.
+
+
+@pytest.fixture(autouse=True)
+def zenoh_only_in_e2e(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A test that opens a Zenoh session in the test process is marked e2e. The fast selection
+    (``-m "not e2e"``) is what mutation testing runs, in children that mutmut forks, and Zenoh's
+    runtime does not survive a fork: such a test hung in ``zenoh.open`` there (and mutmut itself
+    died of a segfault) instead of failing."""
+    if request.node.get_closest_marker("e2e") is not None:
+        return
+    nodeid = request.node.nodeid
+
+    def refuse(*_: object, **__: object) -> None:
+        raise AssertionError(f"{nodeid} opens a Zenoh session in the test process: mark it e2e")
+
+    monkeypatch.setattr(zenoh, "open", refuse)

@@ -74,6 +74,7 @@ def test_the_table_names_every_identity_of_the_run() -> None:
     assert sorted(ALLOWED) == sorted(access.identities(N))
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("user", sorted(ALLOWED))
 def test_each_identity_may_do_what_its_role_needs_and_nothing_else(
     router: tuple[zenoh.Session, str, Path], user: str
@@ -140,6 +141,7 @@ def test_each_identity_may_do_what_its_role_needs_and_nothing_else(
     assert seen == ALLOWED[user]
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("login", [None, "wrong password", "unknown user"])
 def test_a_session_without_the_runs_login_is_refused(router: tuple[zenoh.Session, str, Path], login: str | None) -> None:
     _, endpoint, run = router

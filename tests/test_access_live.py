@@ -55,6 +55,7 @@ def records(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in runlogs.text(path).splitlines() if line.strip()]
 
 
+@pytest.mark.e2e
 def test_forgeries_with_a_login_of_the_run_are_refused_and_the_run_is_unaffected(
     processes: ProcessSpawner, tmp_path: Path
 ) -> None:

@@ -852,6 +852,7 @@ def test_control_failures_are_reported_not_raised() -> None:
     assert fc.handle({"op": "list"})["active"] == []
 
 
+@pytest.mark.e2e  # (its session fails to open, but Zenoh's runtime starts in this process)
 def test_swarm_fault_on_a_run_whose_launcher_died_says_so(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from swarm import cli, rundir
     from swarm.transport import free_loopback_port

@@ -72,6 +72,7 @@ def driven(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     return json.loads(done.stdout.splitlines()[-1]), tmp
 
 
+@pytest.mark.e2e
 def test_a_forked_program_ends_as_it_would_cold(driven: tuple[dict, Path]) -> None:
     said, tmp = driven
     assert said["server"]
@@ -82,6 +83,7 @@ def test_a_forked_program_ends_as_it_would_cold(driven: tuple[dict, Path]) -> No
     assert "Traceback" not in said_there
 
 
+@pytest.mark.e2e
 def test_a_forked_agent_is_the_launchers_child_in_its_own_session(driven: tuple[dict, Path]) -> None:
     said, tmp = driven
     assert said["running"] is None and said["timeout"]
@@ -91,6 +93,7 @@ def test_a_forked_agent_is_the_launchers_child_in_its_own_session(driven: tuple[
     assert "Traceback" not in (tmp / "agent.out").read_text()
 
 
+@pytest.mark.e2e
 def test_a_bad_request_is_answered_and_the_server_goes_on(driven: tuple[dict, Path]) -> None:
     said, _ = driven
     assert "error" in said["bad request"] and "os" in said["bad request"]["error"]
@@ -104,6 +107,7 @@ def test_only_the_programs_are_forked() -> None:
     assert not server.can_start(["/usr/bin/python3.9", "-m", "agent"])
 
 
+@pytest.mark.e2e
 def test_a_cold_start_still_runs(tmp_path: Path) -> None:
     """``SWARM_SPAWN=exec``: every process started with Popen, as before the server."""
     out = tmp_path / "run"

@@ -34,6 +34,7 @@ def test_certificates_are_made_once_with_private_keys(tmp_path: Path) -> None:
         tls.make_certificates(tmp_path / "d", [], now=NOW)
 
 
+@pytest.mark.e2e
 def test_a_tls_router_lets_in_only_a_client_that_verifies_it(tmp_path: Path) -> None:
     now = datetime.datetime.now(datetime.timezone.utc)
     ours = tls.make_certificates(tmp_path / "ours", ["127.0.0.1"], now=now)
