@@ -13,6 +13,7 @@ import math
 from typing import Any
 
 import msgpack
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -117,6 +118,37 @@ def test_every_kind_valid_takes_the_fast_path() -> None:
         assert fast is not None and same(fast, M._by_hand(data, None, None)), kind
     batch = M.encode_batch([pack({"v": M.VERSION, "kind": k, **f}) for k, f in FIELDS.items()])
     assert M._fast_batch(batch, len(batch)) is not None
+
+
+def test_the_fast_paths_constructors_make_the_checked_constructors_messages() -> None:
+    # (_maker runs when the module is imported; called here, a planted bug in it is seen)
+    for kind, fields in FIELDS.items():
+        checked = M._by_hand(pack({"v": M.VERSION, "kind": kind, **fields}), None, None)
+        cls = type(checked)
+        made = M._maker(cls)(*(getattr(checked, name) for name in cls.__slots__))
+        assert same(made, checked), kind
+
+
+def test_well_formed_input_of_the_expected_kind_and_sender_is_decoded_by_the_fast_path_alone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """``decode`` and ``decode_batch`` hand a well-formed message or batch, of the kind and sender
+    expected, to no one else: the hand validator's parser is never called. (The comparisons above
+    would hold of a ``decode`` that never used the fast path, which then only costs time.)"""
+    def hand_validator(*_: object, **__: object) -> None:
+        raise AssertionError("the hand validator was called")
+
+    monkeypatch.setattr(M.msgpack, "unpackb", hand_validator)
+    for kind, fields in FIELDS.items():
+        data = pack({"v": M.VERSION, "kind": kind, **fields})
+        src = fields["src"]
+        assert M.decode(data, expect_kind=kind, expect_src=src).kind == kind
+        alone = M.decode_batch(data, expect_kind=kind, expect_src=src)
+        assert [getattr(m, "kind", m) for m in alone] == [kind]
+        batch = M.decode_batch(M.encode_batch([data] * 3), expect_kind=kind, expect_src=src)
+        assert [getattr(m, "kind", m) for m in batch] == [kind] * 3
+    phi = pack({"v": M.VERSION, "kind": "phi", **FIELDS["phi"]})
+    assert len(M.decode_batch(M.encode_batch([phi] * M.MAX_BATCH))) == M.MAX_BATCH  # a full batch
 
 
 def test_what_the_fast_path_refuses_is_refused_with_the_hand_validators_reason() -> None:

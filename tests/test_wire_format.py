@@ -26,16 +26,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from swarm.messages import (
+    GRANT_STEPS,
     MAX_BATCH,
     MAX_BATCH_BYTES,
     MAX_BYTES,
     MAX_INT,
     NAMED_SENDERS,
     VERSION,
+    GrantMsg,
     MalformedMessage,
     Message,
     PhiMsg,
     PoseMsg,
+    ReadyMsg,
     StartMsg,
     StopMsg,
     TargetMsg,
@@ -49,17 +52,21 @@ from swarm.messages import (
 
 # -- the schema, as documented ------------------------------------------------
 
-KINDS: Final = ("tick", "phi", "pose", "target", "start", "stop")
+KINDS: Final = ("tick", "phi", "pose", "target", "start", "stop", "grant", "ready")
 CLASSES: Final[dict[str, type[Any]]] = {
     "tick": TickMsg, "phi": PhiMsg, "pose": PoseMsg, "target": TargetMsg, "start": StartMsg, "stop": StopMsg,
+    "grant": GrantMsg, "ready": ReadyMsg,
 }
 HEADER: Final = ("v", "kind", "src", "seq", "t")
 BODY: Final[dict[str, tuple[str, ...]]] = {
     "tick": ("p", "phi"), "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
+    "grant": (), "ready": ("next",),  # (a grant's step, a word, is enumerated on its own: STEP)
 }
+STEP: Final = "step"
+WORDS: Final[dict[str, tuple[str, ...]]] = {"grant": (STEP,)}  # fields that hold one of a few words
 VECTOR_KEYS: Final = frozenset({"phi", "p", "vel"})
-AGENT_KINDS: Final = ("tick", "phi", "pose")
-NAMED_KINDS: Final = ("target", "start", "stop")
+AGENT_KINDS: Final = ("tick", "phi", "pose", "ready")
+NAMED_KINDS: Final = ("target", "start", "stop", "grant")
 NAMES: Final = "['launcher', 'target', 'world']"  # how a reason lists the named senders
 
 # One valid wire map per kind; tests change one thing at a time.
@@ -71,6 +78,8 @@ VALID: Final[dict[str, dict[str, Any]]] = {
                "p": [0.5, 0.0, -1.0], "vel": [1.0, 0.25, 0.0]},
     "start": {"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.7e9, "scale": 0.5},
     "stop": {"v": 1, "kind": "stop", "src": "launcher", "seq": 1, "t": 20.0},
+    "grant": {"v": 1, "kind": "grant", "src": "world", "seq": 3, "t": 0.75, "step": "publish"},
+    "ready": {"v": 1, "kind": "ready", "src": 4, "seq": 6, "t": 0.5, "next": 0.52},
 }
 
 VECTORS: Final = [(k, f) for k in KINDS for f in BODY[k] if f in VECTOR_KEYS]
@@ -154,6 +163,7 @@ def test_documented_constants() -> None:
     assert MAX_BYTES == 1024
     assert MAX_INT == 2**64 - 1
     assert NAMED_SENDERS == {"target", "launcher", "world"}
+    assert GRANT_STEPS == ("publish", "compute", "until", "sync")
     assert {kind: CLASSES[kind].kind for kind in KINDS} == {kind: kind for kind in KINDS}
 
 
@@ -174,6 +184,8 @@ MESSAGES: Final[dict[str, st.SearchStrategy[Message]]] = {
     "target": st.builds(TargetMsg, named, seq, number, vec3, vec3),
     "start": st.builds(StartMsg, named, seq, number, number, scale),
     "stop": st.builds(StopMsg, named, seq, number),
+    "grant": st.builds(GrantMsg, named, seq, number, st.sampled_from(GRANT_STEPS)),
+    "ready": st.builds(ReadyMsg, agent, seq, number, number),
 }
 
 
@@ -183,6 +195,8 @@ def wire_of(msg: Message) -> dict[str, Any]:
     for key in BODY[msg.kind]:
         value = getattr(msg, py_name(key))
         d[key] = list(value) if key in VECTOR_KEYS else value
+    if msg.kind == "grant":
+        d[STEP] = msg.step
     return d
 
 
@@ -306,7 +320,7 @@ def test_expect_kind(kind: str, other: str) -> None:
 # -- the key set: missing and extra fields ------------------------------------
 
 
-@pytest.mark.parametrize(("kind", "key"), [(k, f) for k in KINDS for f in HEADER[2:] + BODY[k]])
+@pytest.mark.parametrize(("kind", "key"), [(k, f) for k in KINDS for f in HEADER[2:] + BODY[k] + WORDS.get(k, ())])
 def test_each_field_missing(kind: str, key: str) -> None:
     assert refused(pack(wire(kind, **{key: MISSING}))) == f"'{kind}' message: missing ['{key}']"
 
@@ -314,7 +328,7 @@ def test_each_field_missing(kind: str, key: str) -> None:
 @pytest.mark.parametrize("kind", KINDS)
 def test_missing_fields_are_listed_sorted(kind: str) -> None:
     d = {"v": 1, "kind": kind}
-    names = sorted(set(HEADER[2:] + BODY[kind]))
+    names = sorted(set(HEADER[2:] + BODY[kind] + WORDS.get(kind, ())))
     assert refused(pack(d)) == f"'{kind}' message: missing {names}"
 
 
@@ -432,6 +446,13 @@ def test_named_kinds_come_from_a_named_sender(kind: str, value: int) -> None:
 def test_invalid_named_sender(kind: str, value: object) -> None:
     reason = f"field 'src': expected an agent id >= 1 or one of {NAMES}, got {shown(value)}"
     assert refused_both_ways(kind, "src", value) == reason
+
+
+@pytest.mark.parametrize("value", ["", "Publish", "publish ", "tick", "x" * 80, 1, 0.5, None, True, b"publish",
+                                   ["publish"], {"step": "publish"}], ids=case_id)
+def test_a_grant_step_is_one_of_the_steps(value: object) -> None:
+    reason = f"field 'step': expected one of {list(GRANT_STEPS)}, got {shown(value)}"
+    assert refused_both_ways("grant", STEP, value) == reason
 
 
 @pytest.mark.parametrize("value", [0, 0.0, -0.0, -1, -1e-300, -math.pi])
@@ -600,7 +621,7 @@ def test_parser_errors_name_the_exception() -> None:
 
 
 CATEGORIES: Final = {"payload", "field 'v'", "field 'kind'", *(f"field {f!r}" for f in HEADER[2:]),
-                     *(f"field {f!r}" for k in KINDS for f in BODY[k]), *(f"{k!r} message" for k in KINDS)}
+                     *(f"field {f!r}" for k in KINDS for f in BODY[k] + WORDS.get(k, ())), *(f"{k!r} message" for k in KINDS)}
 
 
 def test_random_bytes_are_refused_with_a_known_category() -> None:
@@ -739,6 +760,10 @@ def test_size_limits() -> None:
     assert batch_view(decode_batch(big)) == [f"payload: {len(big)} bytes is over the limit of {MAX_BYTES} per message"]
     stop = pack(VALID["stop"])
     assert batch_view(decode_batch(encode_batch([stop] * MAX_BATCH))) == [decode(stop)] * MAX_BATCH
+    # ... and one bad message among MAX_BATCH: the batch is still decided message by message.
+    bad = pack(wire("stop", t=math.nan))
+    assert batch_view(decode_batch(encode_batch([stop] * (MAX_BATCH - 1) + [bad]))) == [
+        *[decode(stop)] * (MAX_BATCH - 1), "field 't': expected a finite float, got nan"]
     assert batch_view(decode_batch(encode_batch([stop] * (MAX_BATCH + 1)))) == [
         f"payload: {MAX_BATCH + 1} messages is over the batch limit of {MAX_BATCH}"]
     assert batch_view(decode_batch(b"\xc1" * (MAX_BATCH_BYTES + 1))) == [
