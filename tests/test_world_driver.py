@@ -652,6 +652,23 @@ def test_in_virtual_time_a_pause_is_the_worlds_to_apply_end_and_log(tmp_path: Pa
     assert r.fault({"op": "release", "t": 2.0}) == {"ok": True, "t": 0.7} and driver.released == 2.0
 
 
+def test_in_virtual_time_the_status_says_the_speed_and_the_faults_held(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Virtual time's status adds the simulated seconds per wall second so far (it informs the status
+    line and decides nothing) and the time of the scripted faults the launcher has yet to apply."""
+    r = make_rig(tmp_path, monkeypatch, "time.clock=virtual")
+    r.node.clock, r.node.virtual = VirtualClock(), True  # type: ignore[assignment]
+    monkeypatch.setattr(r.node, "watch_liveliness", lambda key, callback: None)  # (no tokens here)
+    r.world._setup()
+    r.world.virtual.started_wall = 100.0
+    for wall, now, held, speed in ((104.0, 2.0, 1.5, 0.5), (100.5, 1.0, None, 2.0), (100.0, 1.0, 3.0, 1.0 / 1e-9)):
+        monkeypatch.setattr(process.time, "monotonic", lambda wall=wall: wall)
+        r.world._publish_status(now, held=held)
+        status = r.statuses()[-1]
+        assert (status["t"], status["speed"], status["held"]) == (now, speed, held)  # (no wall time yet: 1 ns)
+
+
 def test_on_the_wall_clock_a_pause_is_not_the_worlds(rig: Rig) -> None:
     reply = rig.fault({"op": "apply", "fault": {"kind": "pause", "agent": 1, "for": 1.0, "id": "p1"}})
     assert reply == {"ok": False, "error": "pause is not a network fault"}
