@@ -348,7 +348,7 @@ class AgentProcess:
             self._slow = (rate, t0, j + 1)
             t_next = t0 + (j + 1) / rate
         tick: M.Message = (M.PoseMsg(src=i, seq=self.k, t=now, p=p) if phi is None
-                           else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist()))
+                           else M.TickMsg(src=i, seq=self.k, t=now, p=p, phi=phi.tolist(), skew=clock.offset))
         ready = M.ReadyMsg(src=i, seq=self.k, t=now, next=t_next)
         self.tick_pub.put(M.encode_batch([M.encode(tick), M.encode(ready)]))
 
@@ -375,14 +375,16 @@ class AgentProcess:
         self._take_input()
         record, phi = self.core.tick(now, k, late)
         i = self.node.ident
-        # Messages carry the time they are really sent (the first tick's is before the epoch).
-        assert self.node.clock is not None
-        t_send = self.node.clock.now()
+        # Messages carry the time they are really sent on this agent's clock (the first tick's is
+        # before the epoch), and, for the world, how far that clock is skewed.
+        clock = self.node.clock
+        assert clock is not None
+        t_send = clock.now()
         p = self.core.p.tolist()
         if phi is None:  # no target state yet: the world still needs the pose
             self.tick_pub.put(M.encode(M.PoseMsg(src=i, seq=k, t=t_send, p=p)))  # type: ignore[arg-type]
         else:  # (p and phi are the record's, which checked them: no second validation)
-            self.tick_pub.put(M.encode_tick(cast(int, i), k, t_send, p, record["phi"]))
+            self.tick_pub.put(M.encode_tick(cast(int, i), k, t_send, p, record["phi"], clock.offset))
         self.node.write(record)
 
 

@@ -329,7 +329,7 @@ _FIELDS: dict[str, dict[str, str]] = {
     "state": {"t": "num", "seq": "int"},
 }
 _SENT_PER_COPY = {"src": "int", "seq": "int", "t_sent": "num", "t_recv": "num"}  # a sent record without columns
-_OPTIONAL = {"msg": {"delay": "num", "overhead": "num"}, "sent": {"range": "ids"}}  # read where present
+_OPTIONAL = {"msg": {"delay": "num", "overhead": "num"}, "sent": {"range": "ids", "t_tx": "num"}}  # read where present
 
 
 def _read(log: Path, kinds: tuple[str, ...] | None) -> list[dict[str, Any]]:
@@ -662,9 +662,9 @@ def check(rec: RunRecords, *, slack: float = DEFAULT_SLACK) -> AccountingReport:
                 t_del = float(r["t_delivered"])
                 delay = float(r.get("delay", 0.0))
                 lat = t_del - float(s["t_sent"])  # the agent's own stamp (the msg record's may be the world's)
-                if t_del < float(s["t_recv"]) + delay - EPS:
-                    f.bad("early_delivery", f"phi {i}:{k} -> {j}: delivered at {t_del:.4f}, due "
-                          f"{float(s['t_recv']) + delay:.4f}", r)
+                due = float(s.get("t_tx", s["t_recv"])) + delay  # (the delay counts from t_tx: swarm.worldlog)
+                if t_del < due - EPS:
+                    f.bad("early_delivery", f"phi {i}:{k} -> {j}: delivered at {t_del:.4f}, due {due:.4f}", r)
                 if lat < -EPS - ce(i):
                     f.bad("acausal", f"phi {i}:{k} -> {j}: delivered {-lat * 1e3:.2f} ms before it was sent", r)
                 delays.append(delay)

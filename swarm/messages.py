@@ -5,7 +5,7 @@ Every message is one msgpack map. The header, common to all kinds, is
 ========  =====================================================================
 key       value
 ========  =====================================================================
-``v``     schema version, ``int``, currently :data:`VERSION` (1)
+``v``     schema version, ``int``, currently :data:`VERSION` (2)
 ``kind``  ``"tick"``, ``"phi"``, ``"pose"``, ``"target"``, ``"start"``, ``"stop"``,
           ``"grant"`` or ``"ready"``
 ``src``   sender: an agent id (``int >= 1``) or one of :data:`NAMED_SENDERS`
@@ -18,8 +18,9 @@ and each kind adds its own fields:
 ==========  ======================  =========================================
 kind        extra keys              meaning
 ==========  ======================  =========================================
-``tick``    ``p``, ``phi``: 3 fl.   agent -> world, once per control tick: the
-                                    sender's true position and its phi^alpha
+``tick``    ``p``, ``phi``: 3 fl.,  agent -> world, once per control tick: the
+            ``skew``: float         sender's true position, its phi^alpha, and
+                                    how far its clock runs ahead of the run's
 ``phi``     ``phi``: 3 floats       world -> agents: a neighbour's unit bearing
                                     projected in the target plane (the world
                                     forwards only this part of a ``tick``)
@@ -103,14 +104,14 @@ __all__ = [
     "phi_of",
 ]
 
-VERSION: Final = 1
+VERSION: Final = 2
 """Schema version written into, and required of, every message."""
 
 MAX_BYTES: Final = 1024
 """Largest payload :func:`decode` will look at.
 
-The biggest valid message (a ``target`` with large ints and long floats) is
-under 120 bytes; the limit keeps a hostile or corrupt payload from costing
+The biggest valid message (a ``tick`` with the largest ints and long floats)
+is 127 bytes; the limit keeps a hostile or corrupt payload from costing
 the world's hot path more than a bounded amount of work.
 """
 
@@ -270,11 +271,16 @@ class TickMsg:
     Attributes
     ----------
     src, seq, t
-        As in :class:`PhiMsg`.
+        As in :class:`PhiMsg`; ``t`` is on the agent's own clock.
     p : tuple of 3 float
         True position, metres.
     phi : tuple of 3 float
         The agent's phi^alpha.
+    skew : float
+        Simulated seconds the agent's clock runs ahead of the run's (a skew
+        fault's offset; 0 without one), so that the world, the medium, knows
+        when the message really went out: at ``t - skew``, from which it
+        counts the link's delay. The world does not forward it.
     """
 
     kind: ClassVar[Literal["tick"]] = "tick"
@@ -283,6 +289,7 @@ class TickMsg:
     t: float
     p: Vec3
     phi: Vec3
+    skew: float = 0.0
 
     def __post_init__(self) -> None:
         _set(self, "src", _agent_src("tick", self.src))
@@ -290,6 +297,7 @@ class TickMsg:
         _set(self, "t", _real("t", self.t))
         _set(self, "p", _vec3("p", self.p))
         _set(self, "phi", _vec3("phi", self.phi))
+        _set(self, "skew", _real("skew", self.skew))
 
 
 @dataclass(frozen=True, slots=True)
@@ -493,7 +501,7 @@ Message: TypeAlias = TickMsg | PhiMsg | PoseMsg | TargetMsg | StartMsg | StopMsg
 # set against these in one operation.
 _HEADER: Final = ("v", "kind", "src", "seq", "t")
 _KEYS: Final[dict[str, frozenset[str]]] = {
-    "tick": frozenset(_HEADER + ("p", "phi")),
+    "tick": frozenset(_HEADER + ("p", "phi", "skew")),
     "phi": frozenset(_HEADER + ("phi",)),
     "pose": frozenset(_HEADER + ("p",)),
     "target": frozenset(_HEADER + ("p", "vel")),
@@ -535,7 +543,7 @@ def encode(msg: Message) -> bytes:
     d: dict[str, Any]
     if tm is TickMsg:
         d = {"v": VERSION, "kind": "tick", "src": msg.src, "seq": msg.seq, "t": msg.t,
-             "p": msg.p, "phi": msg.phi}  # type: ignore[union-attr]
+             "p": msg.p, "phi": msg.phi, "skew": msg.skew}  # type: ignore[union-attr]
     elif tm is PhiMsg:
         d = {"v": VERSION, "kind": "phi", "src": msg.src, "seq": msg.seq, "t": msg.t,
              "phi": msg.phi}  # type: ignore[union-attr]
@@ -561,11 +569,11 @@ def encode(msg: Message) -> bytes:
     return _pack(d)
 
 
-def encode_tick(src: int, seq: int, t: float, p: list[float], phi: list[float]) -> bytes:
-    """``encode(TickMsg(src, seq, t, p, phi))``, the same bytes, without making the message: for an
-    agent's own tick, whose vectors its tick record has just checked (three finite floats each:
+def encode_tick(src: int, seq: int, t: float, p: list[float], phi: list[float], skew: float) -> bytes:
+    """``encode(TickMsg(src, seq, t, p, phi, skew))``, the same bytes, without making the message: for
+    an agent's own tick, whose vectors its tick record has just checked (three finite floats each:
     :func:`swarm.records.agent_tick_record`), on the hot path of every tick."""
-    return _pack({"v": VERSION, "kind": "tick", "src": src, "seq": seq, "t": t, "p": p, "phi": phi})
+    return _pack({"v": VERSION, "kind": "tick", "src": src, "seq": seq, "t": t, "p": p, "phi": phi, "skew": skew})
 
 
 def phi_of(tick: TickMsg) -> bytes:
@@ -738,7 +746,7 @@ def _from_obj(obj: Any, expect_kind: str | None, expect_src: Sender | None) -> M
     # The constructors validate and normalise every field.
     msg: Message
     if kind == "tick":
-        msg = TickMsg(obj["src"], obj["seq"], obj["t"], obj["p"], obj["phi"])
+        msg = TickMsg(obj["src"], obj["seq"], obj["t"], obj["p"], obj["phi"], obj["skew"])
     elif kind == "phi":
         msg = PhiMsg(obj["src"], obj["seq"], obj["t"], obj["phi"])
     elif kind == "pose":
@@ -780,7 +788,7 @@ _Step = Literal["publish", "compute", "until", "sync"]
 
 
 class _Wire(msgspec.Struct, tag_field="kind", forbid_unknown_fields=True):
-    v: Literal[1]
+    v: Literal[2]
 
 
 class _FromAgent(_Wire):  # the header of an agent's message
@@ -798,6 +806,7 @@ class _FromNamed(_Wire):  # the header of a named sender's message
 class _TickW(_FromAgent, tag="tick"):
     p: _V3
     phi: _V3
+    skew: _Real
 
 
 class _PhiW(_FromAgent, tag="phi"):
@@ -859,7 +868,7 @@ def _from_wire(w: Any) -> Message:
     if tw is _PhiW:
         return _MAKE_PHI(w.src, w.seq, w.t, w.phi)
     if tw is _TickW:
-        return _MAKE_TICK(w.src, w.seq, w.t, w.p, w.phi)
+        return _MAKE_TICK(w.src, w.seq, w.t, w.p, w.phi, w.skew)
     if tw is _TargetW:
         return _MAKE_TARGET(w.src, w.seq, w.t, w.p, w.vel)
     if tw is _GrantW:

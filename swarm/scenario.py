@@ -120,7 +120,7 @@ class Disturbance(msgspec.Struct, forbid_unknown_fields=True):
     start: Annotated[NonNegative, Meta(description="time from which the disturbance applies, in s")] = 0.0
 
 
-# [network]: every field but seed and target_* is a world.link.LinkParams field, with its type, default and help.
+# [network]: every field but seed, delay_from and target_* is a world.link.LinkParams field, with its type, default and help.
 Network: type[msgspec.Struct] = msgspec.defstruct(
     "Network",
     [
@@ -130,6 +130,12 @@ Network: type[msgspec.Struct] = msgspec.defstruct(
         *dataclass_fields(LinkParams),
         ("target_delay", Annotated[NonNegative, Meta(description="delay of the target-state link in s")], 0.0),
         ("target_loss", Annotated[Probability, Meta(description="loss probability of the target-state link")], 0.0),
+        ("delay_from", Annotated[
+            Literal["sent", "heard"],
+            Meta(description="emulator, wall clock: where a copy's delay starts: sent (the sender's stamp, its "
+                 "clock's skew taken out, at most when the world heard it: the way to the world lies inside the "
+                 "delay) or heard (when the world received it: for hosts whose clocks disagree)"),
+        ], "sent"),
     ],
     forbid_unknown_fields=True,
     module=__name__,
@@ -365,7 +371,7 @@ def from_dict(raw: dict[str, Any]) -> Scenario:
 
 def link_fields(network: dict[str, Any]) -> dict[str, Any]:
     """The [network] fields that are world.link.LinkParams fields."""
-    return {k: v for k, v in network.items() if k != "seed" and not k.startswith("target_")}
+    return {k: v for k, v in network.items() if k not in ("seed", "delay_from") and not k.startswith("target_")}
 
 
 def _initial_positions(resolved: dict[str, Any], law: LawParams) -> np.ndarray:

@@ -16,11 +16,16 @@ not one per copy (a phi message of n agents makes up to n - 1 copies):
 ``sent``
     One per message the world received, a phi from an agent or a target state::
 
-        {"kind": "sent", "type": "phi", "src": 3, "seq": 17, "t_sent": 0.34, "t_recv": 0.3412,
-         "dst": [1, 2, 2, 4], "due": [0.3612, null, 0.3655, 0.3701],
+        {"kind": "sent", "type": "phi", "src": 3, "seq": 17, "t_sent": 0.34, "t_recv": 0.3412, "t_tx": 0.34,
+         "dst": [1, 2, 2, 4], "due": [0.36, null, 0.3643, 0.3689],
          "reason": [null, "loss", null, null], "distance": [0.41, 0.2, 0.2, null]}
 
-    ``t_sent`` is the sender's stamp, ``t_recv`` when the world heard it.
+    ``t_sent`` is the sender's stamp, ``t_recv`` when the world heard it.  A
+    copy's delay counts from ``t_tx``, when the message went out on the run's
+    clock (the stamp less the sender's clock skew, at most ``t_recv``):
+    written only when it is before ``t_recv``, and ``t_recv`` when absent
+    (``network.delay_from = "heard"``, virtual time, and runs recorded before
+    it was written).
     ``dst``, ``due``, ``reason`` and ``distance`` are parallel arrays with one
     entry per copy to a peer in range, in the relay's order.  A copy scheduled
     for delivery has its delivery time in ``due`` and a null ``reason``; a
@@ -38,7 +43,7 @@ not one per copy (a phi message of n agents makes up to n - 1 copies):
     puts of one pass::
 
         {"kind": "out", "type": "phi", "t": 0.3660, "dst": [2, 2, 5], "src": [3, 7, 3],
-         "seq": [17, 17, 17], "due": [0.3655, 0.3649, 0.3655]}
+         "seq": [17, 17, 17], "due": [0.3643, 0.3649, 0.3643]}
 
     ``t`` is when the copies went out (once the pass's last put had; in
     virtual time a list, one time per copy: when the last copy of its put
@@ -67,7 +72,7 @@ copy, the view the accounting and the analysis read (and the one the world
 wrote itself before the columnar format, so runs recorded then read the same)::
 
     delivered  {"kind": "msg", "type", "src", "dst", "seq", "t_sent", "outcome": "delivered",
-                "delay": due - t_recv, "distance", "t_delivered": out t, "latency": out t - t_sent,
+                "delay": due - t_tx, "distance", "t_delivered": out t, "latency": out t - t_sent,
                 "overhead": out t - due}
     dropped    {"kind": "msg", "type", "src", "dst", "seq", "t_sent", "outcome": "dropped", "reason",
                 "distance"}
@@ -90,7 +95,7 @@ log has no blank lines) and says what is wrong:
 
 * a sent record whose own fields are unusable (type not phi or target; src
   not an agent id, or for a target state a name; seq not an integer;
-  t_sent or t_recv not a number; range not a list of agent ids): it is
+  t_sent, t_recv or a t_tx there not a number; range not a list of agent ids): it is
   replaced, since its copies cannot be told apart;
 * a column that is missing or not a list (no copy of that record is read),
   or columns of unequal length (the entries up to the shortest are read);
@@ -143,7 +148,7 @@ _show.maxstring = _show.maxother = 40
 _show.maxlist = _show.maxdict = 6
 
 Key = tuple[str, Any, int, int, float]  # (type, src, seq, dst, due)
-Facts = tuple[float, float, Any]  # a scheduled copy's (t_sent, t_recv, distance)
+Facts = tuple[float, float, Any]  # a scheduled copy's (t_sent, t_tx, distance)
 
 
 MAX_FLOAT_INT = int(sys.float_info.max)
@@ -262,12 +267,14 @@ def _expand_sent(
     seq: Any = r.get("seq")
     t_sent: Any = r.get("t_sent")
     t_recv: Any = r.get("t_recv")
+    t_tx: Any = r.get("t_tx", t_recv)
     out_of_range: Any = r.get("range", [])
+    tx_ok = "t_tx" not in r or _number(t_tx)  # (absent: t_recv, checked as itself)
     if not (typ in TYPES and _sender(typ, src) and type(seq) is int and _number(t_sent) and _number(t_recv)
-            and type(out_of_range) is list and all(type(j) is int for j in out_of_range)):
+            and tx_ok and type(out_of_range) is list and all(type(j) is int for j in out_of_range)):
         checks = (
             ("type", typ in TYPES), ("src", _sender(typ, src)), ("seq", type(seq) is int),
-            ("t_sent", _number(t_sent)), ("t_recv", _number(t_recv)),
+            ("t_sent", _number(t_sent)), ("t_recv", _number(t_recv)), ("t_tx", tx_ok),
             ("range", type(out_of_range) is list and all(type(j) is int for j in out_of_range)),
         )
         bad = [name for name, ok in checks if not ok]
@@ -316,9 +323,9 @@ def _expand_sent(
             key = (typ, src, seq, j, d)
             queue = pending.get(key)
             if queue is None:
-                pending[key] = [(t_sent, t_recv, dist)]
+                pending[key] = [(t_sent, t_tx, dist)]
             else:
-                queue.append((t_sent, t_recv, dist))
+                queue.append((t_sent, t_tx, dist))
         else:
             out.append(_malformed(f"{_sent_place(n, r)}: copy {k} to {j}: due {_show.repr(d)} is not a number",
                                   type=typ, src=src, dst=j, seq=seq, t_sent=t_sent))
@@ -384,16 +391,16 @@ def _expand_out(
             known = {"t_delivered": t_copy} if published else {}
             out.append(_malformed(f"{_out_place(n, r)}: copy {k}: {why}", type=typ, src=s, dst=j, seq=q, due=d, **known))
             continue
-        t_sent, t_recv, dist = queue.pop(0)
+        t_sent, t_tx, dist = queue.pop(0)
         if not queue:
             del pending[(typ, s, q, j, d)]
         if published:
             out.append({"kind": "msg", "type": typ, "src": s, "dst": j, "seq": q, "t_sent": t_sent,
-                        "outcome": "delivered", "delay": d - t_recv, "distance": dist, "t_delivered": t_copy,
+                        "outcome": "delivered", "delay": d - t_tx, "distance": dist, "t_delivered": t_copy,
                         "latency": t_copy - t_sent, "overhead": t_copy - d})
         else:
             out.append({"kind": "msg", "type": typ, "src": s, "dst": j, "seq": q, "t_sent": t_sent,
-                        "outcome": "in_flight", "delay": d - t_recv, "distance": dist})
+                        "outcome": "in_flight", "delay": d - t_tx, "distance": dist})
 
 
 def sent_records(records: Iterable[Mapping[str, Any]], typ: str = "phi") -> list[Mapping[str, Any]]:

@@ -126,6 +126,7 @@ class Plan:
     duplicate: str = "none"  # "none", "scenario" (network.duplicate) or "fault" (a duplicate fault)
     out_p: float = 0.2
     drop_p: float = 0.2
+    delay_from: str = "sent"  # network.delay_from: a copy's delay from when sent (its true time), or when heard
 
     @property
     def n(self) -> int:
@@ -169,6 +170,7 @@ def plans(draw: st.DrawFn, endings: tuple[str, ...] = ENDINGS) -> Plan:
         world_lag=draw(st.sampled_from([0.0, 0.004, 0.03])), target_killed=draw(st.booleans()),
         partition=window(), blackout=window(), duplicate=draw(st.sampled_from(["none", "scenario", "fault"])),
         out_p=draw(st.sampled_from([0.0, 0.2, 0.5])), drop_p=draw(st.sampled_from([0.0, 0.2, 0.5])),
+        delay_from=draw(st.sampled_from(["sent", "heard"])),
     )
 
 
@@ -365,6 +367,8 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
         peers = [j for j in ids if j != i]
         out = [j for j in peers if rng.random() < plan.out_p]
         m = phi(i, k, t_sent, t_recv, out_of_range=out)
+        if plan.delay_from == "sent":  # (the world knows the true time of sending: t, its stamp less its skew)
+            m.t_tx = t
         messages.append(m)
         out_of_range += len(out)
         for j in peers:
@@ -384,7 +388,7 @@ def simulate(plan: Plan) -> tuple[RunRecords, Truth]:
                 m.copies.append(dropped(j, reason, 0.4))
             else:
                 delay = float(rng.choice([0.0, 0.01, 0.03]))
-                due = t_recv + delay
+                due = m.origin + delay
                 outcomes = []
                 t_del = due + float(rng.uniform(0.0, 0.002))
                 for n_copy in range(2 if dup_on and rng.random() < 0.3 else 1):
@@ -604,6 +608,7 @@ ENDING_CASES = {
     "partition and blackout": (plan_for("normal", partition=(4, 12), blackout=(0, 10), drop_p=0.0), set()),
     "skewed clocks": (
         plan_for("normal", agents=(AgentPlan(skew=0.004), AgentPlan(skew=-0.004), AgentPlan(skew=-0.004))), set()),
+    "delays from when heard": (plan_for("normal", delay_from="heard"), {"delivered_after_receiver_stop"}),
 }
 
 
@@ -900,7 +905,8 @@ def plant_early_delivery(rec: RunRecords, truth: Truth, data: st.DataObject) -> 
     idx = next(n for n, x in enumerate(rec.world) if x is r)
     remove_entry(rec.world, r, k)  # and published on its own, early
     at = idx + 1 if any(x is r for x in rec.world) else idx
-    rec.world.insert(at, publication("phi", c.src, c.seq, c.dst, c.fate.due, s["t_recv"] + c.record["delay"] / 2))
+    rec.world.insert(at, publication("phi", c.src, c.seq, c.dst, c.fate.due,
+                                     s.get("t_tx", s["t_recv"]) + c.record["delay"] / 2))
 
 
 def plant_rx_restamped(rec: RunRecords, truth: Truth, data: st.DataObject) -> None:
@@ -990,6 +996,11 @@ PLANTS: dict[str, tuple[Plant, str]] = {
 }
 
 
+def _origin(sent: Rec) -> float:
+    """Whence a sent record's delays count (swarm.worldlog)."""
+    return float(sent.get("t_tx", sent["t_recv"]))
+
+
 def _copy(r: Rec) -> str:
     return rf"phi {r['src']}:{r['seq']} -> {r['dst']}"
 
@@ -1016,7 +1027,7 @@ TEXTS: dict[str, Callable[[Rec, Truth], str]] = {  # each finding's text, given 
     "bad_outcome": lambda r, t: re.escape(f"malformed world record: {r['problem']}" if r["outcome"] == "malformed"
                                           else f"outcome {r.get('outcome')!r} reason {r.get('reason')!r}"),
     "early_delivery": lambda r, t: rf"{_copy(r)}: delivered at {r['t_delivered']:.4f}, due "
-                                   rf"{t.sent[(r['src'], r['seq'])]['t_recv'] + r['delay']:.4f}",
+                                   rf"{_origin(t.sent[(r['src'], r['seq'])]) + r['delay']:.4f}",
     "rx_mismatch": lambda r, t: rf"agent \d+ got \d+:\d+ stamped {_N}, sent at {_N}",
     "record_mismatch": lambda r, t: re.escape(f"phi {r['src']}:{r['seq']} -> {r['dst']}: {r['outcome']} copy says "
                                               f"t_sent={r.get('t_sent')}, sent record {_sent_t(r, t)}"),
@@ -1057,7 +1068,8 @@ def test_one_planted_inconsistency_is_exactly_that_finding(name: str, plan: Plan
 
 
 SMALL = Plan(seed=5, ticks=8, agents=(AgentPlan(waits=1), AgentPlan(brk="kill", at=5, unlogged=1)),
-             ending="world_early", end_at=6, world_lag=0.004, duplicate="scenario", out_p=0.2, drop_p=0.3)
+             ending="world_early", end_at=6, world_lag=0.004, duplicate="scenario", out_p=0.2, drop_p=0.3,
+             delay_from="heard")
 
 SMALL_REPORT = """\
 accounting: OK (0 unexplained, 6 classified)

@@ -598,6 +598,15 @@ def test_skew(proc: Run) -> None:
     report(offset_during=float(np.median(during)), offset_before=float(np.median(before)), offset_after=float(np.median(after)))
     assert float(np.median(during)) == pytest.approx(SKEW, abs=0.02)  # its stamps run ahead by the offset
     assert abs(float(np.median(before))) < 0.02 and abs(float(np.median(after))) < 0.02
+    # The world, the medium, takes the skew out: the delays count from when each tick really went out
+    # (at most when it was heard), its stamp on the run's clock, during the fault as outside it.
+    ticks = [r for r in proc.sent if r["src"] == 1]
+    inside = [r for r in ticks if t0 + M <= r["t_recv"] <= t1 - M]
+    outside = [r for r in ticks if not t0 - M <= r["t_recv"] <= t1 + 0.6]
+    assert inside and outside
+    for records, skew in ((inside, SKEW), (outside, 0.0)):
+        assert [r.get("t_tx", r["t_recv"]) for r in records] == [min(r["t_recv"], r["t_sent"] - skew) for r in records]
+    assert sum("t_tx" in r for r in inside) > len(inside) / 2  # (sent before heard: most are)
 
 
 def test_disturb(proc: Run) -> None:

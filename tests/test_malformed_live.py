@@ -41,22 +41,22 @@ def pack(**fields: Any) -> bytes:
 
 
 def phi(src: Any = 1, **changes: Any) -> bytes:
-    fields = {"v": 1, "kind": "phi", "src": src, "seq": 1, "t": 0.5, "phi": [0.0, 1.0, 0.0]}
+    fields = {"v": M.VERSION, "kind": "phi", "src": src, "seq": 1, "t": 0.5, "phi": [0.0, 1.0, 0.0]}
     return pack(**{**fields, **changes})
 
 
 def tick(src: Any = 1, **changes: Any) -> bytes:
-    fields = {"v": 1, "kind": "tick", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0], "phi": [0.0, 1.0, 0.0]}
+    fields = {"v": M.VERSION, "kind": "tick", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0], "phi": [0.0, 1.0, 0.0], "skew": 0.0}
     return pack(**{**fields, **changes})
 
 
 def pose(src: Any = 1, **changes: Any) -> bytes:
-    fields = {"v": 1, "kind": "pose", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0]}
+    fields = {"v": M.VERSION, "kind": "pose", "src": src, "seq": 1, "t": 0.5, "p": [0.0, 1.0, 0.0]}
     return pack(**{**fields, **changes})
 
 
 def target(**changes: Any) -> bytes:
-    fields = {"v": 1, "kind": "target", "src": "target", "seq": 1, "t": 0.5, "p": [0.0, 0.0, 0.0],
+    fields = {"v": M.VERSION, "kind": "target", "src": "target", "seq": 1, "t": 0.5, "p": [0.0, 0.0, 0.0],
               "vel": [2.0, 0.0, 0.0]}
     return pack(**{**fields, **changes})
 
@@ -70,7 +70,7 @@ def world_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
     return [
         (k.tick_out(1), b"\xc1" + RANDOM, "not one msgpack object"),
         (k.tick_out(1), tick(seq="one"), "'seq'"),
-        (k.tick_out(1), tick(v=2), "schema version"),
+        (k.tick_out(1), tick(v=1), "schema version"),
         (k.tick_out(1), tick(phi=[math.nan, 1.0, 0.0]), "finite"),
         (k.tick_out(1), tick(src=2), "from the key expression"),  # agent 2's id on agent 1's key
         (k.tick_out(1), OVERSIZED, "over the limit"),
@@ -105,7 +105,7 @@ def agent_inputs(k: Keys, j: int) -> list[tuple[str, bytes, str]]:
 
 
 def control_inputs(k: Keys) -> list[tuple[str, bytes, str]]:
-    start = {"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.0, "scale": -1.0}
+    start = {"v": M.VERSION, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.0, "scale": -1.0}
     return [
         (k.control, b"", "msgpack"),
         (k.control, pack(**start), "'scale'"),

@@ -63,7 +63,7 @@ msgpack_values = st.recursive(
 
 def raw(**fields: Any) -> dict[str, Any]:
     """A valid phi map, with some fields replaced (or removed when None)."""
-    d: dict[str, Any] = {"v": 1, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]}
+    d: dict[str, Any] = {"v": VERSION, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]}
     for k, v in fields.items():
         if v is None:
             d.pop(k, None)
@@ -106,10 +106,10 @@ def test_encoding_is_msgpacks_own(msg: Message) -> None:
     so do the hot paths' own encoders: the wire does not depend on which library encodes it."""
     with mock.patch.object(M, "_pack", lambda d: msgpack.packb(d, use_bin_type=True)):
         expected = encode(msg)
-        tick_expected = M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi)) if type(msg) is TickMsg else None
+        tick_expected = M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi), msg.skew) if type(msg) is TickMsg else None
     assert encode(msg) == expected
     if type(msg) is TickMsg:
-        assert M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi)) == tick_expected
+        assert M.encode_tick(msg.src, msg.seq, msg.t, list(msg.p), list(msg.phi), msg.skew) == tick_expected
         assert M.phi_of(msg) == encode(PhiMsg(msg.src, msg.seq, msg.t, msg.phi))
 
 
@@ -126,6 +126,7 @@ def test_each_kind_round_trips_with_wire_keys() -> None:
         (TargetMsg("target", 3, 0.2, (0.0, 0.0, 0.0), (2.0, 0.0, 0.0)), {"p", "vel"}),
         (StartMsg("launcher", 0, 0.0, 1.7e9, 0.5), {"epoch", "scale"}),
         (StopMsg("launcher", 1, 20.0), set()),
+        (TickMsg(4, 2, 0.3, (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), 0.25), {"p", "phi", "skew"}),
     ]
     for msg, extra in cases:
         wire = msgpack.unpackb(encode(msg))
@@ -177,9 +178,9 @@ def test_constructor_rejects_invalid_values() -> None:
         (msgpack.packb([1, 2, 3]), "expected a msgpack map"),
         (msgpack.packb(3.0), "expected a msgpack map"),
         (msgpack.packb({1: 2}), "not one msgpack object"),  # non-str key
-        (msgpack.packb({b"v": 1}), "field 'v'"),  # bytes key is not the str "v"
+        (msgpack.packb({b"v": VERSION}), "field 'v'"),  # bytes key is not the str "v"
         (msgpack.packb(raw(v=None)), "field 'v'"),
-        (msgpack.packb(raw(v=2)), "field 'v': expected schema version 1, got 2"),
+        (msgpack.packb(raw(v=1)), "field 'v': expected schema version 2, got 1"),
         (msgpack.packb(raw(v=True)), "field 'v'"),
         (msgpack.packb(raw(v=1.0)), "field 'v'"),
         (msgpack.packb(raw(kind="telemetry")), "field 'kind': unknown kind 'telemetry'"),
@@ -206,24 +207,24 @@ def test_constructor_rejects_invalid_values() -> None:
         (msgpack.packb(raw(phi=[0, 0, 0, 0])), "field 'phi'"),
         (msgpack.packb(raw(phi={"x": 0})), "field 'phi'"),
         (msgpack.packb(raw(phi=[[0], 0, 0])), "field 'phi'"),
-        (msgpack.packb({"v": 1, "kind": "pose", "src": 1, "seq": 0, "t": 0.0, "p": [0, 0]}), "field 'p'"),
+        (msgpack.packb({"v": VERSION, "kind": "pose", "src": 1, "seq": 0, "t": 0.0, "p": [0, 0]}), "field 'p'"),
         (
-            msgpack.packb({"v": 1, "kind": "target", "src": "target", "seq": 0, "t": 0.0,
+            msgpack.packb({"v": VERSION, "kind": "target", "src": "target", "seq": 0, "t": 0.0,
                            "p": [0, 0, 0], "vel": [0, math.nan, 0]}),
             "field 'vel'",
         ),
         (
-            msgpack.packb({"v": 1, "kind": "target", "src": 2, "seq": 0, "t": 0.0,
+            msgpack.packb({"v": VERSION, "kind": "target", "src": 2, "seq": 0, "t": 0.0,
                            "p": [0, 0, 0], "vel": [0, 0, 0]}),
             "field 'src'",
         ),
         (
-            msgpack.packb({"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0,
+            msgpack.packb({"v": VERSION, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0,
                            "epoch": 1.0, "scale": 0}),
             "field 'scale'",
         ),
         (
-            msgpack.packb({"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0,
+            msgpack.packb({"v": VERSION, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0,
                            "epoch": math.inf, "scale": 1.0}),
             "field 'epoch'",
         ),
@@ -284,7 +285,7 @@ def test_fuzz_msgpack_structures(value: object) -> None:
 @settings(max_examples=300)
 @given(
     messages,
-    st.sampled_from(["v", "kind", "src", "seq", "t", "phi", "p", "vel", "epoch", "scale", "new"]),
+    st.sampled_from(["v", "kind", "src", "seq", "t", "phi", "p", "vel", "epoch", "scale", "skew", "new"]),
     msgpack_values,
 )
 def test_fuzz_one_field_replaced(msg: Message, key: str, value: object) -> None:

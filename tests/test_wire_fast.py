@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from swarm import messages as M
 
 FIELDS = {
-    "tick": {"src": 3, "seq": 7, "t": 0.25, "p": [1.0, 2.0, 3.0], "phi": [0.6, 0.8, 0.0]},
+    "tick": {"src": 3, "seq": 7, "t": 0.25, "p": [1.0, 2.0, 3.0], "phi": [0.6, 0.8, 0.0], "skew": -0.5},
     "phi": {"src": 3, "seq": 7, "t": 0.25, "phi": [0.6, 0.8, 0.0]},
     "pose": {"src": 3, "seq": 7, "t": 0.25, "p": [1.0, 2.0, 3.0]},
     "target": {"src": "target", "seq": 7, "t": 0.25, "p": [1.0, 2.0, 3.0], "vel": [0.1, 0.0, 0.0]},
@@ -167,12 +167,12 @@ FINITE = st.floats(allow_nan=False, allow_infinity=False)
 
 @settings(max_examples=300, deadline=None)
 @given(st.integers(1, 2**31), st.integers(0, 2**63 - 1), FINITE, st.lists(FINITE, min_size=3, max_size=3),
-       st.lists(FINITE, min_size=3, max_size=3))
+       st.lists(FINITE, min_size=3, max_size=3), FINITE)
 def test_an_agents_own_tick_encodes_to_the_bytes_of_its_message(src: int, seq: int, t: float, p: list[float],
-                                                                 phi: list[float]) -> None:
+                                                                 phi: list[float], skew: float) -> None:
     """encode_tick (the agent's hot path, no message made) gives encode(TickMsg(...))'s bytes,
     which decode back to that message."""
-    data = M.encode_tick(src, seq, t, p, phi)
-    msg = M.TickMsg(src, seq, t, tuple(p), tuple(phi))
+    data = M.encode_tick(src, seq, t, p, phi, skew)
+    msg = M.TickMsg(src, seq, t, tuple(p), tuple(phi), skew)
     assert data == M.encode(msg)
     assert M.decode(data) == msg

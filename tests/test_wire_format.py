@@ -59,7 +59,7 @@ CLASSES: Final[dict[str, type[Any]]] = {
 }
 HEADER: Final = ("v", "kind", "src", "seq", "t")
 BODY: Final[dict[str, tuple[str, ...]]] = {
-    "tick": ("p", "phi"), "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
+    "tick": ("p", "phi", "skew"), "phi": ("phi",), "pose": ("p",), "target": ("p", "vel"), "start": ("epoch", "scale"), "stop": (),
     "grant": (), "ready": ("next",),  # (a grant's step, a word, is enumerated on its own: STEP)
 }
 STEP: Final = "step"
@@ -71,15 +71,16 @@ NAMES: Final = "['launcher', 'target', 'world']"  # how a reason lists the named
 
 # One valid wire map per kind; tests change one thing at a time.
 VALID: Final[dict[str, dict[str, Any]]] = {
-    "tick": {"v": 1, "kind": "tick", "src": 5, "seq": 9, "t": 0.5, "p": [0.25, 1.0, -0.5], "phi": [0.6, 0.0, 0.8]},
-    "phi": {"v": 1, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]},
-    "pose": {"v": 1, "kind": "pose", "src": 2, "seq": 0, "t": 0.25, "p": [1.0, -2.0, 3.5]},
-    "target": {"v": 1, "kind": "target", "src": "target", "seq": 4, "t": 2.0,
+    "tick": {"v": VERSION, "kind": "tick", "src": 5, "seq": 9, "t": 0.5, "p": [0.25, 1.0, -0.5], "phi": [0.6, 0.0, 0.8],
+             "skew": 0.125},
+    "phi": {"v": VERSION, "kind": "phi", "src": 3, "seq": 7, "t": 1.5, "phi": [0.0, 0.6, 0.8]},
+    "pose": {"v": VERSION, "kind": "pose", "src": 2, "seq": 0, "t": 0.25, "p": [1.0, -2.0, 3.5]},
+    "target": {"v": VERSION, "kind": "target", "src": "target", "seq": 4, "t": 2.0,
                "p": [0.5, 0.0, -1.0], "vel": [1.0, 0.25, 0.0]},
-    "start": {"v": 1, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.7e9, "scale": 0.5},
-    "stop": {"v": 1, "kind": "stop", "src": "launcher", "seq": 1, "t": 20.0},
-    "grant": {"v": 1, "kind": "grant", "src": "world", "seq": 3, "t": 0.75, "step": "publish"},
-    "ready": {"v": 1, "kind": "ready", "src": 4, "seq": 6, "t": 0.5, "next": 0.52},
+    "start": {"v": VERSION, "kind": "start", "src": "launcher", "seq": 0, "t": 0.0, "epoch": 1.7e9, "scale": 0.5},
+    "stop": {"v": VERSION, "kind": "stop", "src": "launcher", "seq": 1, "t": 20.0},
+    "grant": {"v": VERSION, "kind": "grant", "src": "world", "seq": 3, "t": 0.75, "step": "publish"},
+    "ready": {"v": VERSION, "kind": "ready", "src": 4, "seq": 6, "t": 0.5, "next": 0.52},
 }
 
 VECTORS: Final = [(k, f) for k in KINDS for f in BODY[k] if f in VECTOR_KEYS]
@@ -159,7 +160,7 @@ def case_id(value: object) -> str:
 
 
 def test_documented_constants() -> None:
-    assert VERSION == 1
+    assert VERSION == 2
     assert MAX_BYTES == 1024
     assert MAX_INT == 2**64 - 1
     assert NAMED_SENDERS == {"target", "launcher", "world"}
@@ -285,14 +286,14 @@ def test_numpy_values_are_normalised_by_the_constructors() -> None:
 
 # -- header: version and kind -------------------------------------------------
 
-BAD_VERSIONS: Final = [0, 2, -1, VERSION + 1, 1.0, True, "1", None, [1], {"v": 1}, b"\x01"]
+BAD_VERSIONS: Final = [0, 1, -1, VERSION + 1, 2.0, True, "2", None, [2], {"v": 2}, b"\x02"]
 
 
 @pytest.mark.parametrize("kind", KINDS)
 @pytest.mark.parametrize("value", [*BAD_VERSIONS, MISSING], ids=case_id)
 def test_wrong_version(kind: str, value: object) -> None:
     got = None if value is MISSING else value
-    assert refused(pack(wire(kind, v=value))) == f"field 'v': expected schema version 1, got {shown(got)}"
+    assert refused(pack(wire(kind, v=value))) == f"field 'v': expected schema version {VERSION}, got {shown(got)}"
 
 
 BAD_KINDS: Final = ["telemetry", "", "PHI", "Phi", " phi", "phi ", "agent", "v", 1, None, True, b"phi",
@@ -327,7 +328,7 @@ def test_each_field_missing(kind: str, key: str) -> None:
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_missing_fields_are_listed_sorted(kind: str) -> None:
-    d = {"v": 1, "kind": kind}
+    d = {"v": VERSION, "kind": kind}
     names = sorted(set(HEADER[2:] + BODY[kind] + WORDS.get(kind, ())))
     assert refused(pack(d)) == f"'{kind}' message: missing {names}"
 
@@ -672,7 +673,7 @@ def test_expect_src_mismatch(kind: str, src: object, expected: object) -> None:
 def test_checks_run_in_order_from_payload_to_sender() -> None:
     # Each problem hides the ones after it: payload, version, kind, expected
     # kind, key set, field values, expected sender.
-    assert refused(pack(wire("phi", v=2, kind="x", zz=1))).startswith("field 'v':")
+    assert refused(pack(wire("phi", v=1, kind="x", zz=1))).startswith("field 'v':")
     assert refused(pack(wire("phi", kind="x", zz=1))).startswith("field 'kind': unknown")
     assert refused(pack(wire("phi", zz=1)), expect_kind="pose") == "field 'kind': expected 'pose', got 'phi'"
     assert refused(pack(wire("phi", zz=1, src=0)), expect_src=4).startswith("'phi' message:")
@@ -719,7 +720,7 @@ def test_one_message_is_a_batch_of_one() -> None:
 @given(st.lists(st.sampled_from(KINDS), min_size=2, max_size=12), st.data())
 def test_a_bad_message_is_refused_alone_and_the_rest_kept(kinds: list[str], data: st.DataObject) -> None:
     bad = data.draw(st.sets(st.integers(0, len(kinds) - 1)))
-    maps = [wire(k, v=2) if n in bad else wire(k) for n, k in enumerate(kinds)]
+    maps = [wire(k, v=1) if n in bad else wire(k) for n, k in enumerate(kinds)]
     items = decode_batch(encode_batch([pack(m) for m in maps]))
     assert len(items) == len(kinds)
     for n, item in enumerate(items):
@@ -813,7 +814,7 @@ def test_the_size_limits_of_a_batch_are_inclusive() -> None:
 
 
 def test_batch_parser_errors_are_named_as_decode_names_them() -> None:
-    for junk in (b"\xc1", b"", pack({1: 2}), pack({"v": 1, 2: 2})):
+    for junk in (b"\xc1", b"", pack({1: 2}), pack({"v": VERSION, 2: 2})):
         with pytest.raises(MalformedMessage) as info:
             decode(junk)
         assert batch_view(decode_batch(junk)) == [info.value.reason]

@@ -216,11 +216,12 @@ class Rig:
     def keys(self) -> Any:
         return self.node.keys
 
-    def phi(self, src: int, seq: int, t: float, *, key_src: int | None = None, **kw: Any) -> bytes:
-        """Agent ``src``'s tick message (at the pose the world holds); returns the phi the world forwards."""
+    def phi(self, src: int, seq: int, t: float, *, key_src: int | None = None, skew: float = 0.0, **kw: Any) -> bytes:
+        """Agent ``src``'s tick message stamped ``t`` on its clock, ``skew`` ahead of the run's (at the
+        pose the world holds); returns the phi the world forwards."""
         p = self.world.relay.pose(src) or (0.0, 0.0, 0.0)
         phi = (0.1 * src, 0.0, -0.1)
-        tick = M.encode(M.TickMsg(src, seq, t, p, phi))
+        tick = M.encode(M.TickMsg(src, seq, t, p, phi, skew))
         self.put(self.keys.tick_out(key_src or src), tick, **kw)
         return M.encode(M.PhiMsg(src, seq, t, phi))
 
@@ -329,12 +330,12 @@ def test_a_phi_in_range_is_published_at_once_with_its_records(rig: Rig) -> None:
     payload = rig.phi(2, 7, 0.375)
     assert rig.deliveries() == [(rig.keys.deliver(3), payload)]  # 2 hears 3 only (d = 1.5): its phi alone
     assert M.decode(payload) == M.PhiMsg(2, 7, 0.375, (0.2, 0.0, -0.1))
-    assert [approx(r) for r in rig.records("sent")] == [approx(
-        {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "range": [1],
-         "dst": [3], "due": [0.5], "reason": [None], "distance": [D23]}
+    assert [approx(r) for r in rig.records("sent")] == [approx(  # (no delay: due when it was sent)
+        {"kind": "sent", "type": "phi", "src": 2, "seq": 7, "t_sent": 0.375, "t_recv": 0.5, "t_tx": 0.375,
+         "range": [1], "dst": [3], "due": [0.375], "reason": [None], "distance": [D23]}
     )]
     assert rig.records("out") == [
-        {"kind": "out", "type": "phi", "t": 0.75, "dst": [3], "src": [2], "seq": [7], "due": [0.5]}
+        {"kind": "out", "type": "phi", "t": 0.75, "dst": [3], "src": [2], "seq": [7], "due": [0.375]}
     ]
     assert rig.world.counts == {"sent": 1, "delivered": 1}
 
@@ -368,12 +369,54 @@ def test_the_target_reaches_every_agent_without_range(rig: Rig) -> None:
     assert rig.deliveries() == [(rig.keys.deliver(j), payload) for j in (1, 2, 3)]
     assert [approx(r) for r in rig.records("sent")] == [approx({
         "kind": "sent", "type": "target", "src": "target", "seq": 4, "t_sent": 0.96875, "t_recv": 1.0,
-        "range": [], "dst": [1, 2, 3], "due": [1.0] * 3, "reason": [None] * 3,
+        "t_tx": 0.96875, "range": [], "dst": [1, 2, 3], "due": [0.96875] * 3, "reason": [None] * 3,
         "distance": [1.0, math.sqrt(1.25), math.sqrt(5.0)]})]
     assert rig.records("out") == [  # one record for the pass's three puts
         {"kind": "out", "type": "target", "t": 1.0, "dst": [1, 2, 3], "src": ["target"] * 3, "seq": [4] * 3,
-         "due": [1.0] * 3}]
+         "due": [0.96875] * 3}]
     assert rig.world.counts == {"sent": 0, "delivered": 3}  # "sent" counts phi
+
+
+@pytest.mark.parametrize("skew", [0.0, 0.125, -0.25])
+def test_a_copys_delay_counts_from_when_its_message_was_sent_on_the_runs_clock(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, skew: float
+) -> None:
+    """The medium knows when a message really went out: its stamp less its sender's clock skew.
+    The way to the world, however long, lies inside the link's delay; a copy due before it was
+    heard goes out at once (late: the run's overhead says so)."""
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25")
+    r.world._setup()
+    r.stepping = True
+    r.at_time(0.5)
+    r.phi(2, 7, 0.375 + skew, skew=skew)  # sent at 0.375 on the run's clock, heard at 0.5
+    [sent] = r.records("sent")
+    assert (sent["t_sent"], sent["t_recv"], sent["t_tx"], sent["due"]) == (0.375 + skew, 0.5, 0.375, [0.625])
+    assert r.deliveries() == []  # (not yet due)
+    r.at_time(0.625)
+    r.world.step()
+    assert [k for k, _ in r.deliveries()] == [r.keys.deliver(3)]
+    assert [m["delay"] for m in worldlog.per_copy(r.node.records) if m.get("outcome") == "delivered"] == [0.25]
+    r.at_time(1.0)
+    r.phi(2, 8, 0.5 + skew, skew=skew)  # sent at 0.5, heard half a second later: due at once, 0.25 late
+    assert r.records("sent")[1]["due"] == [0.75]
+    assert [k for k, _ in r.deliveries()] == [r.keys.deliver(3)] * 2
+
+
+@pytest.mark.parametrize("delay_from", ["sent", "heard"])
+def test_a_stamp_after_the_time_heard_counts_from_the_time_heard(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, delay_from: str
+) -> None:
+    """A clock ahead that no skew fault explains (another host's), or delay_from = "heard": the
+    delay counts from when the world heard the message, and the record has no t_tx."""
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "network.target_delay=0.25",
+                 f"network.delay_from={delay_from}")
+    r.world._setup()
+    r.stepping = True
+    r.at_time(0.5)
+    r.phi(2, 7, 0.625 if delay_from == "sent" else 0.375)
+    r.target(3, 0.625 if delay_from == "sent" else 0.375)
+    for sent in r.records("sent"):
+        assert "t_tx" not in sent and sent["t_recv"] == 0.5 and set(sent["due"]) == {0.75}
 
 
 def test_dropped_copies_are_recorded_with_reason_and_distance(rig: Rig) -> None:
@@ -459,12 +502,14 @@ def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None
     assert [k for k, _ in rig.deliveries()] == [rig.keys.deliver(j) for j in (1, 2, 3)]
 
 
+@pytest.mark.parametrize("delay_from", ["sent", "heard"])
 def test_one_pass_relays_every_message_waiting_each_at_the_time_it_was_heard(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, delay_from: str
 ) -> None:
-    """The medium hears a message when it arrives; its copies are due a delay after that, however
-    long the loop takes to get to it (here one pass at 0.5 for messages heard at 0.25 and 0.375)."""
-    r = make_rig(tmp_path, monkeypatch)
+    """The medium hears a message when it arrives; its copies are due a delay after it was sent
+    (network.delay_from = "heard": after it was heard), however long the loop takes to get to it
+    (here one pass at 0.5 for messages sent at 0.25 and heard at 0.25 and 0.375)."""
+    r = make_rig(tmp_path, monkeypatch, f"network.delay_from={delay_from}")
     r.world._setup()  # not stepping: the samples wait in the inbox for one pass of the loop
     r.at_time(0.25)
     r.target(1, 0.25)
@@ -476,7 +521,8 @@ def test_one_pass_relays_every_message_waiting_each_at_the_time_it_was_heard(
     assert r.world.step() == 0.5
     assert [(s["type"], s["src"], s["t_recv"]) for s in r.records("sent")] == [
         ("target", "target", 0.25), ("phi", 2, 0.375)]
-    assert [d for s in r.records("sent") for d in s["due"]] == [0.25, 0.25, 0.25, 0.375]  # (no delay here)
+    heard = 0.25 if delay_from == "sent" else 0.375
+    assert [d for s in r.records("sent") for d in s["due"]] == [0.25, 0.25, 0.25, heard]  # (no delay here)
     assert [e["key"] for e in r.events("malformed")] == [r.keys.tick_out(1), r.keys.tick_out(999)]  # each refused alone
     # One put per recipient: agent 3's carries the target's state and then the phi, in due order.
     assert [(k, [m.kind for m in M.decode_batch(p)]) for k, p in r.deliveries()] == [
@@ -815,7 +861,7 @@ def test_the_command_line(capsys: pytest.CaptureFixture[str], monkeypatch: pytes
 
 
 def test_a_world_behind_at_the_end_drains_what_still_reaches_it(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    r = make_rig(tmp_path, monkeypatch, "network.delay=0.1")
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.1", "network.delay_from=heard")
     monkeypatch.setattr(process, "QUIET", 0.25)  # a binary fraction: the fake times below are exact
     # A loaded world hears the agents' last ticks after the end: each is relayed and recorded, its
     # copies (due after the end) left in flight; the loop stops once input has been quiet for QUIET.

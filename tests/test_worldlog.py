@@ -54,11 +54,11 @@ def problems(records: list[Rec]) -> list[str]:
 THE_EXAMPLE = [  # the format's own example (the module docstring), with the sent record of 7:17 it joins too
     {"kind": "event", "t": 0.0, "event": "start"},
     sent(7, 17, 0.3401, 0.3409, range=[], dst=[2], due=[0.3649], reason=[None], distance=[0.9]),
-    sent(range=[5, 6], dst=[1, 2, 2, 4], due=[0.3612, None, 0.3655, 0.3701], reason=[None, "loss", None, None],
-         distance=[0.41, 0.2, 0.2, None]),
-    out(1, 0.3615, (3, 17, 0.3612)),
-    out(2, 0.3660, (3, 17, 0.3655), (7, 17, 0.3649)),
-    flying(10.5, (3, 17, 4, 0.3701)),
+    sent(range=[5, 6], t_tx=0.34, dst=[1, 2, 2, 4], due=[0.36, None, 0.3643, 0.3689],
+         reason=[None, "loss", None, None], distance=[0.41, 0.2, 0.2, None]),
+    out(1, 0.3615, (3, 17, 0.36)),
+    out(2, 0.3660, (3, 17, 0.3643), (7, 17, 0.3649)),
+    flying(10.5, (3, 17, 4, 0.3689)),
     {"kind": "event", "t": 10.5, "event": "stop"},
 ]
 
@@ -71,14 +71,15 @@ def test_the_example_expands_into_one_record_per_copy() -> None:
         THE_EXAMPLE[1],
         THE_EXAMPLE[2],
         {**base, "dst": 2, "outcome": "dropped", "reason": "loss", "distance": 0.2},
-        {**base, "dst": 1, "outcome": "delivered", "delay": 0.3612 - 0.3412, "distance": 0.41, "t_delivered": 0.3615,
-         "latency": 0.3615 - 0.34, "overhead": 0.3615 - 0.3612},
-        {**base, "dst": 2, "outcome": "delivered", "delay": 0.3655 - 0.3412, "distance": 0.2, "t_delivered": 0.366,
-         "latency": 0.366 - 0.34, "overhead": 0.366 - 0.3655},
+        # (3:17's delays count from its t_tx; 7:17 has none, its delay counts from its t_recv)
+        {**base, "dst": 1, "outcome": "delivered", "delay": 0.36 - 0.34, "distance": 0.41, "t_delivered": 0.3615,
+         "latency": 0.3615 - 0.34, "overhead": 0.3615 - 0.36},
+        {**base, "dst": 2, "outcome": "delivered", "delay": 0.3643 - 0.34, "distance": 0.2, "t_delivered": 0.366,
+         "latency": 0.366 - 0.34, "overhead": 0.366 - 0.3643},
         {"kind": "msg", "type": "phi", "src": 7, "dst": 2, "seq": 17, "t_sent": 0.3401, "outcome": "delivered",
          "delay": 0.3649 - 0.3409, "distance": 0.9, "t_delivered": 0.366, "latency": 0.366 - 0.3401,
          "overhead": 0.366 - 0.3649},
-        {**base, "dst": 4, "outcome": "in_flight", "delay": 0.3701 - 0.3412, "distance": None},
+        {**base, "dst": 4, "outcome": "in_flight", "delay": 0.3689 - 0.34, "distance": None},
         THE_EXAMPLE[-1],
     ]
     assert [list(r) for r in msgs(got, "delivered")][0] == [  # the fields in the order the world used to write them
@@ -177,6 +178,12 @@ MALFORMED: dict[str, tuple[list[Rec], list[str], int]] = {
     "a sent record's seq is a string, its t_recv missing": (
         [{k: v for k, v in sent(seq="17").items() if k != "t_recv"}],
         ["record 1 (sent 'phi' 3:'17'): unusable seq, t_recv: seq='17', t_recv=None"], 0),
+    "a sent record's t_tx is no number": (
+        [sent(t_tx="0.34", dst=[1], due=[0.5], reason=[None], distance=[None])],
+        ["record 1 (sent 'phi' 3:17): unusable t_tx: t_tx='0.34'"], 0),
+    "a sent record's t_recv is missing, its t_tx a number": (
+        [{k: v for k, v in sent(t_tx=0.34).items() if k != "t_recv"}],
+        ["record 1 (sent 'phi' 3:17): unusable t_recv: t_recv=None"], 0),
     "a sent record's t_sent is a bool, its type a number": (
         [sent(t_sent=True, type=1)], ["record 1 (sent 1 3:17): unusable type, t_sent: type=1, t_sent=True"], 0),
     "a sent record's range names no agent": (
@@ -410,11 +417,11 @@ REASONS = ["loss", "burst", "range_loss", "rate", "partition", "blackout", "no_p
 
 
 @st.composite
-def fates(draw: st.DrawFn, dst: int, t_recv: float, killed: bool) -> Fate:
+def fates(draw: st.DrawFn, dst: int, origin: float, killed: bool) -> Fate:
     distance = draw(st.sampled_from([None, 0.5, 1.25]))
     if draw(st.integers(0, 3)) == 0:
         return dropped(dst, draw(st.sampled_from(REASONS)), distance)
-    due = t_recv + draw(st.sampled_from([0.0, 0.125, 0.25]))
+    due = origin + draw(st.sampled_from([0.0, 0.125, 0.25]))
     how = draw(st.sampled_from(["out", "out", "out", "in_flight", "unrecorded"]))
     if how == "out":
         return delivered(dst, due, due + draw(st.sampled_from([0.0, 0.0, 0.0625, 0.25])), distance)
@@ -431,14 +438,15 @@ def worlds(draw: st.DrawFn) -> tuple[list[Message], list[tuple[float, Rec]], flo
         typ = draw(st.sampled_from(["phi", "phi", "target"]))
         src = "target" if typ == "target" else draw(st.integers(1, n))
         t_recv = draw(st.sampled_from(TIMES))
-        m = Message(typ, src, draw(st.integers(0, 2)), t_recv - (index + 1) / 64, t_recv)  # a stamp of its own
+        m = Message(typ, src, draw(st.integers(0, 2)), t_recv - (index + 1) / 64, t_recv,  # a stamp of its own
+                    t_tx=draw(st.sampled_from([None, t_recv - 0.0625])))  # (its delays from when it went out)
         for j in range(1, n + 1):
             if j == src:
                 continue
             if typ == "phi" and draw(st.integers(0, 4)) == 0:
                 m.range.append(j)
                 continue
-            m.copies += [draw(fates(j, t_recv, killed)) for _ in range(draw(st.sampled_from([1, 1, 1, 2])))]
+            m.copies += [draw(fates(j, m.origin, killed)) for _ in range(draw(st.sampled_from([1, 1, 1, 2])))]
         if draw(st.booleans()):
             order = draw(st.permutations(range(len(m.copies))))
             m.copies = [m.copies[k] for k in order]  # the relay's order is the world's business

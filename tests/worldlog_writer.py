@@ -55,13 +55,18 @@ class Message:
     t_recv: float
     range: list[int] = field(default_factory=list)
     copies: list[Fate] = field(default_factory=list)
+    t_tx: float | None = None  # whence the delays count, when before t_recv
+
+    @property
+    def origin(self) -> float:
+        return self.t_recv if self.t_tx is None else self.t_tx
 
     def sent(self) -> Rec:
         """Its ``sent`` record."""
         return {"kind": "sent", "type": self.type, "src": self.src, "seq": self.seq, "t_sent": self.t_sent,
                 "t_recv": self.t_recv, "range": list(self.range), "dst": [c.dst for c in self.copies],
                 "due": [c.due for c in self.copies], "reason": [c.reason for c in self.copies],
-                "distance": [c.distance for c in self.copies]}
+                "distance": [c.distance for c in self.copies], **({} if self.t_tx is None else {"t_tx": self.t_tx})}
 
     def view(self, c: Fate) -> Rec | None:
         """The per-copy record of copy ``c``, or None when it has none (scheduled, never recorded)."""
@@ -69,10 +74,10 @@ class Message:
         if c.due is None:
             return {**base, "outcome": "dropped", "reason": c.reason, "distance": c.distance}
         if c.out is not None:
-            return {**base, "outcome": "delivered", "delay": c.due - self.t_recv, "distance": c.distance,
+            return {**base, "outcome": "delivered", "delay": c.due - self.origin, "distance": c.distance,
                     "t_delivered": c.out, "latency": c.out - self.t_sent, "overhead": c.out - c.due}
         if c.in_flight:
-            return {**base, "outcome": "in_flight", "delay": c.due - self.t_recv, "distance": c.distance}
+            return {**base, "outcome": "in_flight", "delay": c.due - self.origin, "distance": c.distance}
         return None
 
 

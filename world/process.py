@@ -10,8 +10,11 @@ on ``deliver/<j>``.
 
 One thread does the work. Zenoh's callbacks only hand the payload bytes to a
 queue, each with the time the world heard it; the loop takes every message
-waiting at once, relays each from the time it was heard, and publishes what
-is due, then sleeps until the next copy or input. So a burst of ticks costs one pass, and their copies to
+waiting at once, relays each, and publishes what is due, then sleeps until the
+next copy or input. A copy's delay counts from when its message was sent (the
+sender's stamp, its clock's skew taken out, and no later than it was heard), so
+that the time it took to reach the world lies inside the link's delay; with
+``network.delay_from = "heard"``, from when the world heard it. So a burst of ticks costs one pass, and their copies to
 one agent, due together, go out in one put.
 
 ``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
@@ -101,6 +104,7 @@ class World:
         phases = {i + 1: float(o) for i, o in enumerate(sc.phase_offsets)}
         self.ticks = TickMonitor(sc.control_dt, phases, float(sc.raw["time"]["scale"]))
         self.target_p: tuple[float, float, float] | None = None
+        self.from_sent = sc.raw["network"]["delay_from"] == "sent"
         self.until = sc.duration + GRACE
         self.n_agents = sc.n
         self.rates = (float(sc.raw["time"]["control_rate"]), float(sc.raw["target"]["rate"]))
@@ -205,7 +209,7 @@ class World:
                 if (problem := self.check_target(target, t_recv)) is not None:
                     node.refuse(key, problem)
                 else:
-                    self._relay_target(target, t_recv)
+                    self._relay_target(target, t_recv, min(t_recv, target.t) if self.from_sent else t_recv)
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
@@ -216,7 +220,7 @@ class World:
             self.relay.update_pose(msg.src, msg.p, msg.t)
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
-                self._relay_phi(msg, t_recv)
+                self._relay_phi(msg, t_recv, min(t_recv, msg.t - msg.skew) if self.from_sent else t_recv)
 
     def check_agent(self, msg: M.TickMsg | M.PoseMsg, now: float) -> str | None:
         """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).
@@ -227,30 +231,36 @@ class World:
     def check_target(self, msg: M.TargetMsg, now: float) -> str | None:
         return plausible.target_state(msg.p, msg.v, msg.t, msg.seq, self.rates[1], now)
 
-    def _relay_phi(self, msg: M.TickMsg, now: float, reach: Collection[int] | None = None) -> None:
-        self.input_lag = now - msg.t
+    def _relay_phi(self, msg: M.TickMsg, t_recv: float, t_tx: float, reach: Collection[int] | None = None) -> None:
+        """Relay a tick's phi^alpha, heard at ``t_recv``, its copies' delays counted from ``t_tx``."""
+        self.input_lag = t_recv - msg.t
         payload = M.phi_of(msg)  # all agents hear of a tick is its phi^alpha
         self.counts["sent"] += 1
-        copies = self.relay.phi_copies(msg.src, payload, now, seq=msg.seq, reach=reach)
-        self._log_sent("phi", msg.src, msg.seq, msg.t, now, copies)
+        copies = self.relay.phi_copies(msg.src, payload, t_tx, seq=msg.seq, reach=reach)
+        self._log_sent("phi", msg.src, msg.seq, msg.t, t_recv, t_tx, copies)
 
-    def _relay_target(self, msg: M.TargetMsg, now: float) -> None:
+    def _relay_target(self, msg: M.TargetMsg, t_recv: float, t_tx: float) -> None:
         self.target_p = msg.p
-        copies = self.relay.target_copies(M.encode(msg), now, seq=msg.seq, p=msg.p)
-        self._log_sent("target", msg.src, msg.seq, msg.t, now, copies)
+        copies = self.relay.target_copies(M.encode(msg), t_tx, seq=msg.seq, p=msg.p)
+        self._log_sent("target", msg.src, msg.seq, msg.t, t_recv, t_tx, copies)
 
-    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, copies: Copies) -> None:
-        """One ``sent`` record for a message: the fate of every copy in range, as parallel arrays;
-        before it a ``known`` record whenever the agents the relay knows have changed (the peers
-        out of range are those known less the copies' receivers: swarm.worldlog)."""
+    def _log_sent(self, kind: str, src: int | str, seq: int, t_sent: float, t_recv: float, t_tx: float,
+                  copies: Copies) -> None:
+        """One ``sent`` record for a message: the fate of every copy in range, as parallel arrays
+        (``t_tx``, from which the delays count, only when it is before ``t_recv``); before it a
+        ``known`` record whenever the agents the relay knows have changed (the peers out of range
+        are those known less the copies' receivers: swarm.worldlog)."""
         if self.relay.known_version != self._known_logged:
             self._known_logged = self.relay.known_version
             self.write({"kind": "known", "t": t_recv, "agents": self.relay.agents})
         for why in copies.reason:
             if why is not None:
                 self.dropped[why] = self.dropped.get(why, 0) + 1
-        self.write({"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
-                    "dst": copies.dst, "due": copies.due, "reason": copies.reason, "distance": copies.distance})
+        record = {"kind": "sent", "type": kind, "src": src, "seq": seq, "t_sent": t_sent, "t_recv": t_recv,
+                  "dst": copies.dst, "due": copies.due, "reason": copies.reason, "distance": copies.distance}
+        if t_tx != t_recv:
+            record["t_tx"] = t_tx
+        self.write(record)
 
     def write(self, record: dict[str, Any]) -> None:
         """A record for the log, now, or kept for later while ``deferred`` is a list (the virtual

@@ -278,7 +278,7 @@ class VirtualDriver:
                 while self.target_states and self.target_states[0].t <= T:
                     msg = self.target_states.pop(0)
                     w._clear_due(msg.t)
-                    w._relay_target(msg, msg.t)
+                    w._relay_target(msg, msg.t, msg.t)
                 w._clear_due(T)
                 # (the agents granted: those alive now, whose token did not go meanwhile)
                 self.granted = {i for i in self.alive if self.next_tick.get(i) == T}
@@ -299,7 +299,7 @@ class VirtualDriver:
                 for i in answered:
                     tick = self.answers[i][0]
                     if tick.kind == "tick":
-                        w._relay_phi(tick, T, reach[i])
+                        w._relay_phi(tick, T, T, reach[i])
                 grant = self._grant(T, "compute")
                 self._deliver(T, {i: grant for i in answered})
                 self.granted = set()
@@ -313,7 +313,7 @@ class VirtualDriver:
         with w.lock:
             for msg in self.target_states:
                 w._clear_due(msg.t)
-                w._relay_target(msg, msg.t)
+                w._relay_target(msg, msg.t, msg.t)
             self.target_states = []
             clock.t = w.until
             self._deliver(w.until, {})
