@@ -14,8 +14,10 @@ the scenario's ``target.rate``, relayed to every agent). From the run's logs:
 * relay overhead beyond the configured delay: from an agent's send stamp to
   the world's publication of each copy, less the link delay drawn for it
   (p50 / p99, wall ms; from the world's records), beside the floor world's
-  send-to-publication time (it has no delay). Agents take their input in at
-  their ticks, so the receive time in their logs is a tick time;
+  send-to-publication time (it has no delay). The swarm's delay counts from
+  the send stamp, so its way to the world (shown on its own row) lies inside
+  the delay, where the floor's is part of its figure. Agents take their input
+  in at their ticks, so the receive time in their logs is a tick time;
 * copies per second delivered; the ``swarm check`` result; log bytes per
   agent-second; all-ready time; RSS per agent, and its PSS (shared pages split
   among the processes that share them) and USS (its own pages alone): the
@@ -183,7 +185,11 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float,
     agents_cpu = sum(_cpu(data.events, f"agent-{i}") for i in data.agents)
     overhead = [m["latency"] - m["delay"] for m in data.messages
                 if m.get("type") == "phi" and m.get("outcome") == "delivered" and m["t_sent"] >= 0]
-    sent = len(worldlog.sent_records(iter_jsonl(logfile.find(out / "logs", "world")), "phi"))
+    heard = worldlog.sent_records(iter_jsonl(logfile.find(out / "logs", "world")), "phi")
+    sent = len(heard)
+    # The way to the world, which the delay now absorbs (a copy's delay counts from when it was sent):
+    # from the send stamp to when the world heard the message (these runs have no skew).
+    inbound = [r["t_recv"] - r["t_sent"] for r in heard if r["t_sent"] >= 0]
     copies = [m for m in data.messages if m.get("type") == "phi"]
     delivered = sum(1 for m in copies if m.get("outcome") == "delivered")
     report = check_run(data)
@@ -196,6 +202,8 @@ def summarise(out: Path, cfg: Config, duration: float, delay: float,
         "on_time": float(np.mean(late <= 0.1 / cfg.rate)),
         "overhead_p50_ms": pct(overhead, 50) / scale * 1e3,
         "overhead_p99_ms": pct(overhead, 99) / scale * 1e3,
+        "inbound_p50_ms": pct(inbound, 50) / scale * 1e3,
+        "inbound_p99_ms": pct(inbound, 99) / scale * 1e3,
         "copies_per_s": delivered / wall,
         "fanout": len(copies) / sent if sent else 0.0,
         "check": "balanced" if report.ok else f"{report.n_unexplained()} unexplained",
@@ -243,7 +251,8 @@ def table(results: list[tuple[dict[str, Any], dict[str, Any] | None]]) -> str:
         lines.append(f"| {label}: swarm / floor (ratio) | " + " | ".join(cells) + " |")
     plain: list[tuple[str, tuple[str, ...], str]] = [
         ("swarm check", ("check",), "{}"), ("log KB per agent-second", ("log_kb_per_agent_s",), "{:.1f}"),
-        ("copies per message", ("fanout",), "{:.2f}"), ("all-ready (s)", ("ready_s",), "{:.2f}"),
+        ("copies per message", ("fanout",), "{:.2f}"),
+        ("the way to the world, inside the delay, p50 / p99 (ms)", ("inbound_p50_ms", "inbound_p99_ms"), "{:.2f}"), ("all-ready (s)", ("ready_s",), "{:.2f}"),
         ("RSS per agent (MiB)", ("rss_agent_mib",), "{:.0f}"),
         ("PSS / USS per agent (MiB)", ("pss_agent_mib", "uss_agent_mib"), "{:.0f}")]
     for label, keys, fmt in plain:
