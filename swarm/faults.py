@@ -201,7 +201,7 @@ KINDS: dict[str, Kind] = _kinds(
          scopes=_AGENT, agent_first=True, timing="instant", timing_note="kill it with a kill fault"),
     Kind("slow", "agent", "rate", "control rate becomes RATE Hz", (Field("rate", "pos"),), scopes=_AGENT,
          agent_first=True),
-    Kind("skew", "agent", "clock", "the agent's clock runs OFFSET s ahead (its stamps shift)",
+    Kind("skew", "agent", "clock", "the agent's clock runs OFFSET s ahead (its stamps shift, not its links' delays)",
          (Field("offset", "float"),), scopes=_AGENT, agent_first=True, accounting={"clock_offset": "offset"}),
     Kind("disturb", "agent", "disturbance", "extra velocity disturbance u_d", (Field("velocity", "vec3expr"),),
          scopes=_NOT_LINK, words="vector", values_note="(numbers or expressions of t)"),
