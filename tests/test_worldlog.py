@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from types import MappingProxyType
 from typing import Any
 
 import pytest
@@ -160,6 +161,51 @@ def test_a_mapping_that_is_not_a_dict_is_read_and_returned_as_a_dict() -> None:
     assert got == [{"kind": "event", "t": 1.0}, THE_EXAMPLE[1], legacy] and all(type(r) is dict for r in got)
 
 
+def test_the_known_agents_fill_in_only_what_a_sent_record_leaves_out() -> None:
+    """The peers out of range come from the latest known record, and only for a phi (a record
+    without a type is one) whose own range is not written; a malformed dst takes nobody out."""
+    def unranged(*without: str, **kw: Any) -> Rec:
+        return {k: v for k, v in sent(**kw).items() if k not in ("range", *without)}
+
+    known = {"kind": "known", "t": 0.0, "agents": [1, 2, 3, 4]}
+    log = [known,
+           {"kind": "event", "t": 0.1, "event": "x", "agents": [9]},  # not a known record: it changes nothing
+           unranged(dst=[1], due=[0.5], reason=[None], distance=[None]),
+           unranged("type", dst=[2], due=[0.5], reason=[None], distance=[None]),
+           sent(range=[1], dst=[2], due=[0.5], reason=[None], distance=[None]),  # its own, as older logs wrote
+           unranged(dst=1, due=0.5, reason=None, distance=None),
+           unranged(type="target", src="target", dst=[1], due=[0.5], reason=[None], distance=[None])]
+    ranges = [r["range"] for r in W.with_range(log) if r["kind"] == "sent"]
+    assert ranges == [[2, 4], [1, 4], [1], [1, 2, 4], []]
+    assert [r["range"] for r in W.per_copy(log) if r.get("kind") == "sent"] == [[2, 4], [1, 4], [1], [1, 2, 4], []]
+
+
+def test_a_known_record_passes_through_as_a_dict() -> None:
+    known = {"kind": "known", "t": 0.0, "agents": [1, 2]}
+    assert W.per_copy([known])[0] is known
+    (copied,) = W.per_copy([MappingProxyType(known)])
+    assert type(copied) is dict and copied == known
+
+
+def test_times_are_numbers_up_to_the_largest_float() -> None:
+    """An int time as large as the largest float reads; one past it (which would overflow) is named."""
+    largest = W.MAX_FLOAT_INT
+    assert problems(W.per_copy([sent(t_sent=largest)])) == []
+    assert problems(W.per_copy([sent(t_sent=largest + 1)])) == [
+        f"record 1 (sent 'phi' 3:17): unusable t_sent: t_sent={W._show.repr(largest + 1)}"]
+
+
+def test_a_copy_with_a_bad_time_is_named_without_its_bad_dst_and_the_next_copy_is_read() -> None:
+    log = [sent(dst=[1], due=[0.5], reason=[None], distance=[None]),
+           {"kind": "out", "type": "phi", "t": ["soon", 0.5], "dst": ["x", 1], "src": [3, 3], "seq": [17, 17],
+            "due": [0.4, 0.5]}]
+    got = W.per_copy(log)
+    (bad,) = msgs(got, "malformed")
+    assert bad["problem"] == "record 2 (out 'phi' -> ['x', 1] at t=['soon', 0.5]): copy 0: t 'soon': not a time"
+    assert "dst" not in bad
+    assert [(r["dst"], r["t_delivered"]) for r in msgs(got, "delivered")] == [(1, 0.5)]
+
+
 def test_sent_records_of_one_type() -> None:
     log = [*THE_EXAMPLE, {"kind": "sent", "src": 1, "seq": 0, "t_sent": 0.0, "t_recv": 0.0, "range": []},
            {"kind": "sent", "type": "target", "src": "target", "seq": 0, "t_sent": 0.0, "t_recv": 0.0, "range": []}]
@@ -296,6 +342,19 @@ MALFORMED["an in_flight record's dst is its shortest column"] = (
     [sent(dst=[1], due=[0.5], reason=[None], distance=[None]), flying(1.0, (3, 17, 1, 0.5), (3, 17, 2, 0.5)) | {"dst": [1]}],
     ["record 2 (in_flight 'phi' at t=1.0): arrays of unequal length (src 2, seq 2, due 2, dst 1): the first 1 copies "
      "read"], 1)
+MALFORMED["a sent record's due is its shortest column"] = (
+    [sent(dst=[1, 2], due=[0.5], reason=[None, None], distance=[None, None]), out(1, 0.5, (3, 17, 0.5))],
+    ["record 1 (sent 'phi' 3:17): arrays of unequal length (dst 2, due 1, reason 2, distance 2): the first 1 copies "
+     "read"], 1)
+MALFORMED["a sent record's distance is its shortest column"] = (
+    [sent(dst=[1, 2], due=[None, None], reason=["loss", "loss"], distance=[None])],
+    ["record 1 (sent 'phi' 3:17): arrays of unequal length (dst 2, due 2, reason 2, distance 1): the first 1 copies "
+     "read"], 1)
+MALFORMED["an out record's dst and times, one per copy, both short"] = (
+    [sent(dst=[1], due=[0.5], reason=[None], distance=[None]),
+     out(1, 0.5, (3, 17, 0.5), (3, 17, 0.6)) | {"dst": [1], "t": [0.5]}],
+    ["record 2 (out 'phi' -> [1] at t=[0.5]): arrays of unequal length (src 2, seq 2, due 2, dst 1, t 1): the first 1 "
+     "copies read"], 1)
 MALFORMED["a phi from a name"] = ([sent(src="3"), out(1, 0.5, ("3", 17, 0.5))], [
     "record 1 (sent 'phi' '3':17): unusable src: src='3'",
     "record 2 (out 'phi' -> 1 at t=0.5): copy 0: src '3', seq 17, dst 1, due 0.5: not a copy"], 0)
