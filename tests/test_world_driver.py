@@ -287,6 +287,7 @@ def make_rig(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, *overrides: str) -
     world.inbox = inbox  # type: ignore[assignment]
     # The status period on the fake wall; a monotonic clock's origin is arbitrary: here it starts at 0.
     monkeypatch.setattr(process, "time", SimpleNamespace(monotonic=lambda: wall.t - EPOCH, perf_counter=lambda: wall.t))
+    monkeypatch.setattr(process, "SLOT", 0.0)  # copies out at their due times (the slot has a test of its own)
     return Rig(world, node, node.session, wall, inbox)  # type: ignore[arg-type]
 
 
@@ -599,6 +600,23 @@ def test_the_loop_publishes_due_copies_in_order_and_on_time(tmp_path: Path, monk
     last = {k: p for k, p in r.session.published if k in deliveries}
     assert sorted(last) == [r.keys.deliver(j) for j in (1, 2, 3)]
     assert all(is_end(p) and (M.decode(p).src, M.decode(p).seq) == ("world", 0) for p in last.values())
+
+
+def test_copies_due_within_a_slot_go_out_in_one_pass_a_slot_after_the_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The loop wakes for a due copy one SLOT (wall seconds) after its time, and publishes every copy
+    due by then: a herd's copies, due a few hundred microseconds apart, in one pass, not one each."""
+    r = make_rig(tmp_path, monkeypatch, "network.delay=0.25", "law.d=5.0")
+    monkeypatch.setattr(process, "SLOT", 1 / 64 / r.node.clock.scale)  # (a 64th of a simulated second)
+    r.inbox.at(0.5, lambda: r.phi(2, 1, 0.5))  # due at 0.75
+    r.inbox.at(0.5 + 1 / 128, lambda: r.phi(3, 1, 0.5 + 1 / 128))  # due at 0.75 + 1/128: within the slot
+    r.inbox.at(0.5 + 1 / 32, lambda: r.phi(1, 1, 0.5 + 1 / 32))  # due at 0.75 + 1/32: the next slot
+    r.run()
+    assert sorted((src, due, t) for src, _, _, due, t in r.outs()) == [
+        (1, 0.75 + 1 / 32, 0.75 + 3 / 64), (1, 0.75 + 1 / 32, 0.75 + 3 / 64), (2, 0.75, 0.75 + 1 / 64),
+        (2, 0.75, 0.75 + 1 / 64), (3, 0.75 + 1 / 128, 0.75 + 1 / 64), (3, 0.75 + 1 / 128, 0.75 + 1 / 64)]
+    assert len({o["t"] for o in r.records("out")}) == 2  # two passes for six copies
 
 
 def test_copies_due_at_once_go_to_each_recipient_in_one_put(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

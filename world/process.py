@@ -59,6 +59,11 @@ GRACE = 0.5  # sim seconds after the duration to let in-flight copies land
 # the agents sent is relayed and recorded, not lost with the stop.
 QUIET = 0.2
 DRAIN = 20.0
+# A copy due at T goes out in the first pass after T + SLOT wall seconds (or at once, if input wakes the
+# loop first), with every copy due by then: a herd's copies, due a few hundred microseconds apart, then
+# go out in a few passes instead of one each (2,931 against 1,526 passes in a 10 s run of ten agents),
+# which cost the world a fifth more CPU and the agents their ticks on time (benchmarks/HISTORY.md).
+SLOT = 0.001
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -373,8 +378,10 @@ class World:
                     break
                 self._wait(QUIET / 2)
                 continue
-            times = [t for t in (self.relay.next_time(), self.faults.next_clear()) if t is not None]
-            wait = STATUS_PERIOD if not times else (clock.wall_at(min(times)) - clock.wall())
+            due, clear = self.relay.next_time(), self.faults.next_clear()
+            walls = [w for w in (None if due is None else clock.wall_at(due) + SLOT,
+                                 None if clear is None else clock.wall_at(clear)) if w is not None]
+            wait = STATUS_PERIOD if not walls else min(walls) - clock.wall()
             self._wait(min(max(wait, 0.0), STATUS_PERIOD))
 
     def _publish_status(self, now: float, held: float | None = None) -> None:
