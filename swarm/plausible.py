@@ -36,6 +36,15 @@ def ahead(t: float, seq: int, rate: float, now: float) -> str | None:
     return None
 
 
+def clock_skew(skew: float) -> str | None:
+    """Why a tick's clock skew (how far its sender's clock runs ahead of the run's) cannot be true,
+    or None: beyond AHEAD its stamps would be refused anyway, and the world would count its
+    copies' delays from a time no run has."""
+    if -AHEAD <= skew <= AHEAD:
+        return None
+    return f"field 'skew': {skew:.6g} s is beyond a clock skew of {AHEAD:g} s"
+
+
 def bounded(field: str, vector: Sequence[float], bound: float) -> str | None:
     if len(vector) == 3:  # (every vector of the wire format: three comparisons, no generator, on the hot path)
         x, y, z = vector

@@ -26,6 +26,13 @@ def test_bounded_refuses_exactly_what_its_definition_refuses(vector: list[float]
         assert said.startswith("field 'p': ")
 
 
+def test_a_clock_skew_up_to_a_minute_either_way_passes_and_beyond_is_named() -> None:
+    assert plausible.clock_skew(plausible.AHEAD) is None and plausible.clock_skew(-plausible.AHEAD) is None
+    beyond = math.nextafter(plausible.AHEAD, 100.0)
+    assert plausible.clock_skew(beyond) == "field 'skew': 60 s is beyond a clock skew of 60 s"
+    assert plausible.clock_skew(-1e300) == "field 'skew': -1e+300 s is beyond a clock skew of 60 s"
+
+
 def test_a_component_at_the_bound_passes_and_one_float_beyond_is_named() -> None:
     assert plausible.bounded("p", (1e6, -1e6, 0.0), 1e6) is None
     beyond = math.nextafter(1e6, 2e6)

@@ -493,6 +493,17 @@ def test_malformed_input_is_counted_and_changes_nothing(rig: Rig) -> None:
     assert rig.records("sent")[0]["range"] == [1]
 
 
+def test_a_tick_whose_clock_skew_no_run_has_is_refused(rig: Rig) -> None:
+    """Its copies' delays would count from a time no run has (1e300 s ago: every delay read as 0)."""
+    rig.at_time(0.5)
+    rig.phi(2, 7, 0.5, skew=-1e300)
+    [event] = rig.events("malformed")
+    assert event["reason"] == "field 'skew': -1e+300 s is beyond a clock skew of 60 s"
+    assert rig.records("sent") == [] and rig.deliveries() == []
+    rig.phi(2, 8, 0.5, skew=60.0)  # a minute is a skew fault's
+    assert [s["seq"] for s in rig.records("sent")] == [8]
+
+
 def test_a_tick_from_an_agent_the_run_does_not_have_is_refused(rig: Rig) -> None:
     # Agent 999 would become a receiver with no delivery key: the next target state would crash the world.
     rig.put(rig.keys.tick_out(999), M.encode(M.TickMsg(999, 0, 0.0, (-1.0, 2.0, 0.0), (1.0, 0.0, 0.0))))

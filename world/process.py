@@ -231,7 +231,8 @@ class World:
         """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).
         (Its phi^alpha steers no decision here: the agents that receive it check the bearing.)"""
         return (plausible.agent_id(msg.src, self.n_agents) or plausible.ahead(msg.t, msg.seq, self.rates[0], now)
-                or plausible.bounded("p", msg.p, plausible.POSITION_BOUND))
+                or plausible.bounded("p", msg.p, plausible.POSITION_BOUND)
+                or (plausible.clock_skew(msg.skew) if msg.kind == "tick" else None))
 
     def check_target(self, msg: M.TargetMsg, now: float) -> str | None:
         return plausible.target_state(msg.p, msg.v, msg.t, msg.seq, self.rates[1], now)
