@@ -11,11 +11,12 @@ on ``deliver/<j>``.
 One thread does the work. Zenoh's callbacks only hand the payload bytes to a
 queue, each with the time the world heard it; the loop takes every message
 waiting at once, relays each, and publishes what is due, then sleeps until the
-next copy or input. A copy's delay counts from when its message was sent (the
-sender's stamp, its clock's skew taken out, and no later than it was heard), so
-that the time it took to reach the world lies inside the link's delay; with
-``network.delay_from = "heard"``, from when the world heard it. So a burst of ticks costs one pass, and their copies to
-one agent, due together, go out in one put.
+next copy (a SLOT after it) or input. So a burst of ticks costs one pass, and
+their copies to one agent, due together, go out in one put. A copy's delay
+counts from when its message was sent (the sender's stamp, its clock's skew
+taken out, and no later than it was heard), so that the time it took to reach
+the world lies inside the link's delay; with ``network.delay_from = "heard"``,
+from when the world heard it.
 
 ``logs/world.jsonl.gz`` is columnar: one ``sent`` record per message with the
 fate of each of its copies, one ``out`` record per pass of publications, and one
@@ -214,7 +215,7 @@ class World:
                 if (problem := self.check_target(target, t_recv)) is not None:
                     node.refuse(key, problem)
                 else:
-                    self._relay_target(target, t_recv, min(t_recv, target.t) if self.from_sent else t_recv)
+                    self._relay_target(target, t_recv, self._sent_at(target.t, t_recv))
                 continue
             msg = node.accept(key, payload, ("tick", "pose"), keys.agent_of)
             if msg is None:
@@ -225,7 +226,12 @@ class World:
             self.relay.update_pose(msg.src, msg.p, msg.t)
             self.ticks.on_tick(msg.src, msg.seq, msg.t)
             if msg.kind == "tick":  # (a pose alone: the agent has no phi^alpha yet)
-                self._relay_phi(msg, t_recv, min(t_recv, msg.t - msg.skew) if self.from_sent else t_recv)
+                self._relay_phi(msg, t_recv, self._sent_at(msg.t - msg.skew, t_recv))
+
+    def _sent_at(self, t_sent: float, t_recv: float) -> float:
+        """Whence a message's copies' delays count: when it was sent on the run's clock, at most when it
+        was heard (network.delay_from = "sent"), or when it was heard ("heard")."""
+        return min(t_recv, t_sent) if self.from_sent else t_recv
 
     def check_agent(self, msg: M.TickMsg | M.PoseMsg, now: float) -> str | None:
         """Why a tick or pose cannot be from an agent of this run by ``now``, or None (swarm.plausible).
@@ -379,9 +385,8 @@ class World:
                     break
                 self._wait(QUIET / 2)
                 continue
-            due, clear = self.relay.next_time(), self.faults.next_clear()
-            walls = [w for w in (None if due is None else clock.wall_at(due) + SLOT,
-                                 None if clear is None else clock.wall_at(clear)) if w is not None]
+            walls = [clock.wall_at(t) + slot for t, slot in ((self.relay.next_time(), SLOT), (self.faults.next_clear(), 0.0))
+                     if t is not None]
             wait = STATUS_PERIOD if not walls else min(walls) - clock.wall()
             self._wait(min(max(wait, 0.0), STATUS_PERIOD))
 
